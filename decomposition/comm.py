@@ -86,6 +86,11 @@ class SelfComm:
         _check_op(op)
         return np.array(arr, copy=True)
 
+    def allreduce_into(self, send: np.ndarray, recv: np.ndarray, op: str = "sum") -> None:
+        """Elementwise reduction of float64 ``send`` into the preallocated ``recv`` (same shape,
+        C-contiguous): the allocation-free form for a reduction made every step."""
+        recv[...] = send
+
     def allgather(self, obj) -> list:
         """Gather one object from every rank onto every rank (list indexed by rank)."""
         return [obj]
@@ -163,6 +168,29 @@ class SelfComm:
             dst = recvs[p].reshape(-1).view(np.uint8)
             dst[...] = src
 
+    def persistent_exchange(
+        self, sends: dict[int, np.ndarray], recvs: dict[int, np.ndarray], tag: int = 13
+    ) -> "PersistentExchange":
+        """A reusable ``exchange_into`` over fixed buffers (see MpiComm.persistent_exchange)."""
+        return PersistentExchange(lambda: self.exchange_into(sends, recvs, tag), lambda: None)
+
+
+class PersistentExchange:
+    """A prepared exchange: ``run()`` performs it (collectively with the peers), ``close()``
+    releases what it holds (MPI persistent requests)."""
+
+    def __init__(self, run, close):
+        self.run = run
+        self._close = close
+
+    def close(self) -> None:
+        self._close()
+        self.run = _closed_exchange
+
+
+def _closed_exchange():
+    raise RuntimeError("this persistent exchange was closed")
+
 
 def _bytes_to_array(raw: np.ndarray, dtype, trailing) -> np.ndarray:
     dtype = np.dtype(dtype)
@@ -208,6 +236,11 @@ class MpiComm:
         recv = np.empty_like(send)
         self.comm.Allreduce(send, recv, op=mop)
         return recv.astype(np.bool_) if is_bool else recv
+
+    def allreduce_into(self, send: np.ndarray, recv: np.ndarray, op: str = "sum") -> None:
+        """Elementwise reduction of float64 ``send`` into the preallocated ``recv`` (same shape,
+        C-contiguous): the allocation-free form for a reduction made every step."""
+        self.comm.Allreduce(send, recv, op=self._mpi_ops[op])
 
     def allgather(self, obj) -> list:
         """Gather one object from every rank onto every rank (list indexed by rank)."""
@@ -313,6 +346,30 @@ class MpiComm:
         for p in sends:
             reqs.append(self.comm.Isend([sends[p], MPI.BYTE], dest=p, tag=tag))
         MPI.Request.Waitall(reqs)
+
+    def persistent_exchange(
+        self, sends: dict[int, np.ndarray], recvs: dict[int, np.ndarray], tag: int = 13
+    ) -> "PersistentExchange":
+        """``exchange_into`` over fixed buffers as MPI persistent requests (``Recv_init`` /
+        ``Send_init``, then ``Startall`` + ``Waitall`` per call): the per-step ghost refresh
+        skips building the requests each time. ``close()`` frees them."""
+        MPI = self._MPI
+        if set(sends) != set(recvs):
+            raise ValueError("persistent_exchange needs the same peers in sends and recvs")
+        reqs = [self.comm.Recv_init([recvs[p], MPI.BYTE], source=p, tag=tag) for p in recvs]
+        reqs += [self.comm.Send_init([sends[p], MPI.BYTE], dest=p, tag=tag) for p in sends]
+
+        def run():
+            MPI.Prequest.Startall(reqs)
+            MPI.Request.Waitall(reqs)
+
+        def close():
+            for r in reqs:
+                if r != MPI.REQUEST_NULL:
+                    r.Free()
+            reqs.clear()
+
+        return PersistentExchange(run, close)
 
 
 # ---------------------------------------------------------------------------

@@ -5,36 +5,31 @@ independent of storage order and rank count, so serial and parallel runs agree b
 """
 from __future__ import annotations
 
-import math
-
+import numpy as np
 from numba import njit
 
-from .contact.kernel import (ROLLING_NONE, TANGENTIAL_NONE, contact_force, normal_stiffness,
-                             rolling_torque)
+from .contact.kernel import (BLOCK, COEFFICIENT_COLUMNS, NORMAL_HERTZ, ROLLING_NONE,
+                             TANGENTIAL_NONE, WB_E, WB_FN, WB_FX, WB_FY, WB_FZ, WB_KN, WB_M,
+                             WB_NX, WB_NY, WB_NZ, WB_OSX, WB_OSY, WB_OSZ, WB_OV, WB_R, WB_ROWS,
+                             WB_SX, WB_SY, WB_SZ, WB_TX, WB_TY, WB_TZ, WB_VX, WB_VY, WB_VZ,
+                             given_normal_block, rolling_torque)
 from .walls import G_MATERIAL, wall_separation
 
 
 @njit(cache=True)
-def accumulate_forces(n_owned, adj_start, adj_pair, adj_sign, pair_force, pair_torque,
-                      pair_roll, pos, vel, omega, radius, mass, mat, params, normal_model,
-                      tangential_model, rolling_model, dt, wall_geom, wall_hist, gravity, force,
-                      torque):
+def accumulate_forces(n_owned, adj_start, adj_pair, adj_mid, pair_force, pair_torque,
+                      pair_roll, radius, mass, tangential_model, rolling_model, wall_start,
+                      wall_force, gravity, force, torque):
     """force, torque (n_owned, 3) of every owned particle [N], [N m].
 
     Pair contributions: +pair_force on the lo end, -pair_force on the hi end; torque -R_i (n x Ft)
-    on both ends (pdem.contact.kernel); rolling torque +pair_roll on lo, -pair_roll on hi. Walls (wall_geom: pdem.walls.WallSet.geometry): the
-    same contact law with R* = R_i, M* = m_i; wall_hist (n_owned * n_walls, 3) holds the wall springs (or (0, 3) without tangential
-    history). Gravity: m g.
-    Returns (wall_contacts, max_wall_overlap_ratio).
+    on both ends (pdem.contact.kernel); rolling torque +pair_roll on lo, -pair_roll on hi. Walls:
+    wall_force (entries, 6) from ``wall_forces``, row i's entries wall_start[i] ..
+    wall_start[i + 1] in wall-index order. Gravity: m g.
     """
     tangential = tangential_model != TANGENTIAL_NONE
     rolling = rolling_model != ROLLING_NONE
     rotation = tangential or rolling
-    n_hist = wall_hist.shape[1]
-    roll_col = 3 if tangential else 0
-    n_walls = wall_geom.shape[0]
-    wall_contacts = 0
-    max_ratio = 0.0
     for i in range(n_owned):
         fx = 0.0
         fy = 0.0
@@ -45,67 +40,47 @@ def accumulate_forces(n_owned, adj_start, adj_pair, adj_sign, pair_force, pair_t
         rx = 0.0
         ry = 0.0
         rz = 0.0
-        for k in range(adj_start[i], adj_start[i + 1]):
+        # partners with lower ids first (this row is the pair's hi end: minus the pair force),
+        # then higher ids (the lo end): partner-id order (pdem.neighbor.build_adjacency)
+        for k in range(adj_start[i], adj_mid[i]):
             p = adj_pair[k]
-            s = adj_sign[k]
-            fx += s * pair_force[p, 0]
-            fy += s * pair_force[p, 1]
-            fz += s * pair_force[p, 2]
+            fx -= pair_force[p, 0]
+            fy -= pair_force[p, 1]
+            fz -= pair_force[p, 2]
             if tangential:
                 tx += pair_torque[p, 0]
                 ty += pair_torque[p, 1]
                 tz += pair_torque[p, 2]
             if rolling:
-                rx += s * pair_roll[p, 0]
-                ry += s * pair_roll[p, 1]
-                rz += s * pair_roll[p, 2]
+                rx -= pair_roll[p, 0]
+                ry -= pair_roll[p, 1]
+                rz -= pair_roll[p, 2]
+        for k in range(adj_mid[i], adj_start[i + 1]):
+            p = adj_pair[k]
+            fx += pair_force[p, 0]
+            fy += pair_force[p, 1]
+            fz += pair_force[p, 2]
+            if tangential:
+                tx += pair_torque[p, 0]
+                ty += pair_torque[p, 1]
+                tz += pair_torque[p, 2]
+            if rolling:
+                rx += pair_roll[p, 0]
+                ry += pair_roll[p, 1]
+                rz += pair_roll[p, 2]
         r = radius[i]
         if rotation:
             tx = -r * tx + rx
             ty = -r * ty + ry
             tz = -r * tz + rz
-        for w in range(n_walls):
-            d, nx, ny, nz = wall_separation(pos[i, 0], pos[i, 1], pos[i, 2], wall_geom, w)
-            h = i * n_walls + w
-            if d >= r:
-                for c in range(n_hist):
-                    wall_hist[h, c] = 0.0
-                continue
-            overlap = r - d
-            vx = vel[i, 0]
-            vy = vel[i, 1]
-            vz = vel[i, 2]
-            if tangential:
-                wx = r * omega[i, 0]
-                wy = r * omega[i, 1]
-                wz = r * omega[i, 2]
-                vx -= wy * nz - wz * ny
-                vy -= wz * nx - wx * nz
-                vz -= wx * ny - wy * nx
-            cfx, cfy, cfz, ctx, cty, ctz = contact_force(
-                nx, ny, nz, overlap, vx, vy, vz, r, mass[i], params, mat[i],
-                int(wall_geom[w, G_MATERIAL]), normal_model, tangential_model, dt, wall_hist, h)
-            fx += cfx
-            fy += cfy
-            fz += cfz
-            if tangential:
-                tx -= r * ctx
-                ty -= r * cty
-                tz -= r * ctz
-            if rolling:
-                wm = int(wall_geom[w, G_MATERIAL])
-                fn = cfx * nx + cfy * ny + cfz * nz
-                kn = normal_stiffness(overlap, r, mass[i], params, mat[i], wm, normal_model)
-                mx, my, mz = rolling_torque(nx, ny, nz, omega[i, 0], omega[i, 1], omega[i, 2], fn,
-                                            r, 1.4 * mass[i] * r * r, kn, params, mat[i], wm,
-                                            rolling_model, dt, wall_hist, h, roll_col)
-                tx += mx
-                ty += my
-                tz += mz
-            wall_contacts += 1
-            ratio = overlap / r
-            if ratio > max_ratio:
-                max_ratio = ratio
+        for kw in range(wall_start[i], wall_start[i + 1]):
+            fx += wall_force[kw, 0]
+            fy += wall_force[kw, 1]
+            fz += wall_force[kw, 2]
+            if rotation:
+                tx += wall_force[kw, 3]
+                ty += wall_force[kw, 4]
+                tz += wall_force[kw, 5]
         m = mass[i]
         force[i, 0] = fx + m * gravity[0]
         force[i, 1] = fy + m * gravity[1]
@@ -114,4 +89,143 @@ def accumulate_forces(n_owned, adj_start, adj_pair, adj_sign, pair_force, pair_t
             torque[i, 0] = tx
             torque[i, 1] = ty
             torque[i, 2] = tz
+
+
+@njit(cache=True)
+def wall_forces(n_owned, wall_start, wall_index, pos, vel, omega, radius, mass, mat, params,
+                normal_model, tangential_model, rolling_model, dt, wall_geom, wall_hist,
+                wall_force):
+    """Force and torque on each owned particle from each wall listed for it.
+
+    The same contact law as between particles with R* = R_i, M* = m_i (pdem.walls). Listed
+    walls (wall_start, wall_index: pdem.walls.build_wall_list); wall_hist (n_owned * n_walls, H)
+    the wall springs (or (0, 0) without history); wall_force (entries, 6): force [N] and
+    torque [N m] (-R_i n x Ft plus the rolling torque) per listed wall, zero when not touching.
+    Touching contacts run through the vectorised block law (contact.kernel.given_normal_block).
+    Returns (wall_contacts, max_wall_overlap_ratio).
+    """
+    tangential = tangential_model != TANGENTIAL_NONE
+    rolling = rolling_model != ROLLING_NONE
+    hertz = normal_model == NORMAL_HERTZ
+    n_hist = wall_hist.shape[1]
+    roll_col = 3 if tangential else 0
+    n_walls = wall_geom.shape[0]
+    # one (particle material, wall material) pair for every contact: no staged parameters
+    uniform = True
+    for i in range(n_owned):
+        if mat[i] != mat[0]:
+            uniform = False
+    for w in range(n_walls):
+        if wall_geom[w, G_MATERIAL] != wall_geom[0, G_MATERIAL]:
+            uniform = False
+    coef = np.zeros(len(COEFFICIENT_COLUMNS))
+    if uniform and n_owned > 0 and n_walls > 0:
+        wm = int(wall_geom[0, G_MATERIAL])
+        for c in range(len(COEFFICIENT_COLUMNS)):
+            coef[c] = params[mat[0], wm, COEFFICIENT_COLUMNS[c]]
+    b = np.empty(WB_ROWS * BLOCK)
+    staged = np.empty(BLOCK, np.int64)
+    rows = np.empty(BLOCK, np.int64)
+    wall_contacts = 0
+    max_ratio = 0.0
+    m = 0
+    for i in range(n_owned + 1):
+        if i < n_owned:
+            r = radius[i]
+            for kw in range(wall_start[i], wall_start[i + 1]):
+                w = wall_index[kw]
+                d, nx, ny, nz = wall_separation(pos[i, 0], pos[i, 1], pos[i, 2], wall_geom, w)
+                h = i * n_walls + w
+                if d >= r:
+                    for c in range(6):
+                        wall_force[kw, c] = 0.0
+                    for c in range(n_hist):
+                        wall_hist[h, c] = 0.0
+                    continue
+                overlap = r - d
+                vx = vel[i, 0]
+                vy = vel[i, 1]
+                vz = vel[i, 2]
+                if tangential:
+                    wx = r * omega[i, 0]
+                    wy = r * omega[i, 1]
+                    wz = r * omega[i, 2]
+                    vx -= wy * nz - wz * ny
+                    vy -= wz * nx - wx * nz
+                    vz -= wx * ny - wy * nx
+                    b[WB_SX * BLOCK + m] = wall_hist[h, 0]
+                    b[WB_SY * BLOCK + m] = wall_hist[h, 1]
+                    b[WB_SZ * BLOCK + m] = wall_hist[h, 2]
+                else:
+                    b[WB_SX * BLOCK + m] = 0.0
+                    b[WB_SY * BLOCK + m] = 0.0
+                    b[WB_SZ * BLOCK + m] = 0.0
+                b[WB_NX * BLOCK + m] = nx
+                b[WB_NY * BLOCK + m] = ny
+                b[WB_NZ * BLOCK + m] = nz
+                b[WB_OV * BLOCK + m] = overlap
+                b[WB_R * BLOCK + m] = r
+                b[WB_M * BLOCK + m] = mass[i]
+                b[WB_VX * BLOCK + m] = vx
+                b[WB_VY * BLOCK + m] = vy
+                b[WB_VZ * BLOCK + m] = vz
+                if not uniform:
+                    wm = int(wall_geom[w, G_MATERIAL])
+                    for c in range(len(COEFFICIENT_COLUMNS)):
+                        b[(WB_E + c) * BLOCK + m] = params[mat[i], wm, COEFFICIENT_COLUMNS[c]]
+                staged[m] = kw
+                rows[m] = i
+                wall_contacts += 1
+                max_ratio = max(max_ratio, overlap / r)
+                m += 1
+                if m == BLOCK:
+                    given_normal_block(b, m, uniform, coef, hertz, tangential, dt)
+                    _store_wall_block(b, m, staged, rows, wall_index, n_walls, omega, radius,
+                                      mass, mat, params, wall_geom, tangential, rolling,
+                                      rolling_model, dt, wall_hist, roll_col, wall_force)
+                    m = 0
+        elif m > 0:
+            given_normal_block(b, m, uniform, coef, hertz, tangential, dt)
+            _store_wall_block(b, m, staged, rows, wall_index, n_walls, omega, radius, mass, mat,
+                              params, wall_geom, tangential, rolling, rolling_model, dt,
+                              wall_hist, roll_col, wall_force)
     return wall_contacts, max_ratio
+
+
+@njit(cache=True, inline="always")
+def _store_wall_block(b, m, staged, rows, wall_index, n_walls, omega, radius, mass, mat, params,
+                      wall_geom, tangential, rolling, rolling_model, dt, wall_hist, roll_col,
+                      wall_force):
+    """Write a evaluated wall block back: forces, -R_i n x Ft (+ rolling torque), springs."""
+    for k in range(m):
+        kw = staged[k]
+        i = rows[k]
+        r = radius[i]
+        w = wall_index[kw]
+        h = i * n_walls + w
+        wall_force[kw, 0] = b[WB_FX * BLOCK + k]
+        wall_force[kw, 1] = b[WB_FY * BLOCK + k]
+        wall_force[kw, 2] = b[WB_FZ * BLOCK + k]
+        tx = 0.0
+        ty = 0.0
+        tz = 0.0
+        if tangential:
+            wall_hist[h, 0] = b[WB_OSX * BLOCK + k]
+            wall_hist[h, 1] = b[WB_OSY * BLOCK + k]
+            wall_hist[h, 2] = b[WB_OSZ * BLOCK + k]
+            tx = -r * b[WB_TX * BLOCK + k]
+            ty = -r * b[WB_TY * BLOCK + k]
+            tz = -r * b[WB_TZ * BLOCK + k]
+        if rolling:
+            wm = int(wall_geom[w, G_MATERIAL])
+            mx, my, mz = rolling_torque(b[WB_NX * BLOCK + k], b[WB_NY * BLOCK + k],
+                                        b[WB_NZ * BLOCK + k], omega[i, 0], omega[i, 1],
+                                        omega[i, 2], b[WB_FN * BLOCK + k], r,
+                                        1.4 * mass[i] * r * r, b[WB_KN * BLOCK + k], params,
+                                        mat[i], wm, rolling_model, dt, wall_hist, h, roll_col)
+            tx += mx
+            ty += my
+            tz += mz
+        wall_force[kw, 3] = tx
+        wall_force[kw, 4] = ty
+        wall_force[kw, 5] = tz

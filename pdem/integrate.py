@@ -11,6 +11,8 @@ Exact for free fall: the trajectory under constant force is quadratic.
 """
 from __future__ import annotations
 
+import math
+
 from numba import njit
 
 
@@ -21,6 +23,7 @@ def kick_drift(n_owned, dt, pos, vel, force, mass, omega, torque, inertia, rotat
     since the last neighbour-list build [m^2] (the rebuild criterion)."""
     half = 0.5 * dt
     worst = 0.0
+    not_finite = False
     for i in range(n_owned):
         a = half / mass[i]
         for k in range(3):
@@ -34,9 +37,12 @@ def kick_drift(n_owned, dt, pos, vel, force, mass, omega, torque, inertia, rotat
         dy = pos[i, 1] - pos_at_build[i, 1]
         dz = pos[i, 2] - pos_at_build[i, 2]
         d2 = dx * dx + dy * dy + dz * dz
-        if not d2 <= worst:  # also catches NaN, which must reach the stability check
+        if d2 > worst:
             worst = d2
-    return worst
+        # NaN must reach the stability check, and stay: a later finite d2 would win a plain
+        # comparison against it (found when a NaN particle no longer poisoned its partners)
+        not_finite |= not d2 <= math.inf
+    return math.nan if not_finite else worst
 
 
 @njit(cache=True)

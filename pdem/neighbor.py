@@ -5,7 +5,7 @@ owned, once, in canonical orientation: ``lo`` is the row with the lower particle
 stays valid while no particle has moved more than skin/2 since it was built (then no pair that
 was farther than R_a + R_b + skin apart can have come into contact).
 
-Each owned row also gets its adjacency (CSR: ``adj_start``, ``adj_pair``, ``adj_sign``) sorted by
+Each owned row also gets its adjacency (CSR: ``adj_start``, ``adj_pair``, ``adj_mid``) sorted by
 partner id, so that its force is summed in an order that does not depend on how particles are
 stored or distributed over ranks: the property behind bit-identical serial and parallel runs.
 
@@ -26,11 +26,12 @@ def build_pair_list(pos, radius, gid, n_owned, skin):
     """Candidate pairs within R_a + R_b + skin, at least one owned, lo = lower id.
 
     pos (n_local, 3) [m]; radius (n_local,); gid (n_local,) int64.
-    Returns (pair_lo, pair_hi) int32 arrays of local rows.
+    Returns (pair_lo, pair_hi) uint32 arrays of local rows (unsigned, so that the kernels'
+    array accesses through them need no negative-index check).
     """
     n = pos.shape[0]
     if n == 0:
-        return np.empty(0, np.int32), np.empty(0, np.int32)
+        return np.empty(0, np.uint32), np.empty(0, np.uint32)
     rmax = 0.0
     lo0 = pos[0, 0]
     lo1 = pos[0, 1]
@@ -76,8 +77,8 @@ def build_pair_list(pos, radius, gid, n_owned, skin):
         fill[c] += 1
 
     cap = 8 * n + 16
-    out_lo = np.empty(cap, np.int32)
-    out_hi = np.empty(cap, np.int32)
+    out_lo = np.empty(cap, np.uint32)
+    out_hi = np.empty(cap, np.uint32)
     m = 0
     for a in range(n):
         c = cell_of[a]
@@ -111,8 +112,8 @@ def build_pair_list(pos, radius, gid, n_owned, skin):
                         if dx * dx + dy * dy + dz * dz < reach * reach:
                             if m == cap:
                                 cap *= 2
-                                t_lo = np.empty(cap, np.int32)
-                                t_hi = np.empty(cap, np.int32)
+                                t_lo = np.empty(cap, np.uint32)
+                                t_hi = np.empty(cap, np.uint32)
                                 t_lo[:m] = out_lo[:m]
                                 t_hi[:m] = out_hi[:m]
                                 out_lo = t_lo
@@ -131,22 +132,26 @@ def build_pair_list(pos, radius, gid, n_owned, skin):
 def build_adjacency(pair_lo, pair_hi, gid, n_owned):
     """Per owned row, its pairs sorted by partner id (CSR).
 
-    Returns adj_start (n_owned + 1,) int64, adj_pair (entries,) int32 pair index and adj_sign
-    (entries,) int8: +1 when the row is the pair's lo end (the pair force acts on it as
-    stored), -1 when it is the hi end.
+    Returns adj_start (n_owned + 1,) int64, adj_pair (entries,) uint32 pair index and adj_mid
+    (n_owned,) int64. Row i's entries are adj_start[i] .. adj_start[i + 1]; those before
+    adj_mid[i] have partners with lower ids (row i is the pair's hi end: the stored pair force
+    acts on it with a minus sign), those from adj_mid[i] on have higher ids (row i is the lo
+    end). Sorting by partner id puts every hi-end entry first, so two plain loops replace a sign
+    per entry and give the same sums bit for bit (x + (-1) y == x - y in IEEE arithmetic).
     """
     n_pairs = pair_lo.shape[0]
     start = np.zeros(n_owned + 1, np.int64)
+    n_lower = np.zeros(n_owned, np.int64)
     for p in range(n_pairs):
         if pair_lo[p] < n_owned:
             start[pair_lo[p] + 1] += 1
         if pair_hi[p] < n_owned:
             start[pair_hi[p] + 1] += 1
+            n_lower[pair_hi[p]] += 1
     for i in range(n_owned):
         start[i + 1] += start[i]
     total = start[n_owned]
-    adj_pair = np.empty(total, np.int32)
-    adj_sign = np.empty(total, np.int8)
+    adj_pair = np.empty(total, np.uint32)
     key = np.empty(total, np.int64)
     fill = start[:-1].copy()
     for p in range(n_pairs):
@@ -155,13 +160,11 @@ def build_adjacency(pair_lo, pair_hi, gid, n_owned):
         if a < n_owned:
             k = fill[a]
             adj_pair[k] = p
-            adj_sign[k] = 1
             key[k] = gid[b]
             fill[a] += 1
         if b < n_owned:
             k = fill[b]
             adj_pair[k] = p
-            adj_sign[k] = -1
             key[k] = gid[a]
             fill[b] += 1
     # insertion sort each row by partner id (rows are short)
@@ -169,17 +172,15 @@ def build_adjacency(pair_lo, pair_hi, gid, n_owned):
         for k in range(start[i] + 1, start[i + 1]):
             kk = key[k]
             pp = adj_pair[k]
-            ss = adj_sign[k]
             j = k - 1
             while j >= start[i] and key[j] > kk:
                 key[j + 1] = key[j]
                 adj_pair[j + 1] = adj_pair[j]
-                adj_sign[j + 1] = adj_sign[j]
                 j -= 1
             key[j + 1] = kk
             adj_pair[j + 1] = pp
-            adj_sign[j + 1] = ss
-    return start, adj_pair, adj_sign
+    mid = start[:-1] + n_lower
+    return start, adj_pair, mid
 
 
 @njit(cache=True, inline="always")

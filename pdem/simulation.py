@@ -28,14 +28,14 @@ from decomposition import SelfComm, SlabDecomposition, SlabLayout, uniform_cuts
 
 from .contact.kernel import pair_forces
 from .contact.model import ContactModel
-from .forces import accumulate_forces
+from .forces import accumulate_forces, wall_forces
 from .generate import build_particles
 from .integrate import kick, kick_drift, kinetic_energy_stats
 from .materials import material_index
 from .neighbor import (build_adjacency, build_pair_list, count_history_per_particle,
                        restore_history, store_history)
 from .timestep import choose_time_step
-from .walls import WallSet
+from .walls import WallSet, build_wall_list
 
 DIAGNOSTIC_COLUMNS = ["step", "time", "particles", "contacts", "wall_contacts",
                       "max_kinetic_energy", "max_kinetic_energy_id", "total_kinetic_energy",
@@ -162,8 +162,11 @@ class Simulation:
         self.last_contacts = 0
         self.last_wall_contacts = 0
         self.last_overlap_ratio = 0.0
-        self.timers = {k: 0.0 for k in ("integrate", "rebuild", "ghosts", "pairs", "accumulate",
-                                        "diagnostics", "output")}
+        # per-step reduction buffers: (largest squared displacement, overlap ratio, NaN flag)
+        self._flags_in = np.zeros(3)
+        self._flags_out = np.zeros(3)
+        self.timers = {k: 0.0 for k in ("integrate", "rebuild", "ghosts", "pairs", "walls",
+                                        "accumulate", "diagnostics", "output")}
         # pour insertion (pdem.insertion), None when the scene has no inlet
         from .insertion import Inserter
         self.inserter = Inserter(self) if getattr(scene, "inlets", ()) else None
@@ -271,10 +274,12 @@ class Simulation:
         pair_lo, pair_hi = build_pair_list(local["position"], local["radius"], local["gid"],
                                            n_owned, self.skin)
         self.pair_lo, self.pair_hi = pair_lo, pair_hi
-        self.adj_start, self.adj_pair, self.adj_sign = build_adjacency(pair_lo, pair_hi,
+        self.adj_start, self.adj_pair, self.adj_mid = build_adjacency(pair_lo, pair_hi,
                                                                        local["gid"], n_owned)
         n_pairs = len(pair_lo)
         self.pair_force = np.zeros((n_pairs, 3))
+        # 1 = "may hold non-zero force or spring": every pair starts so, the pair kernel keeps it
+        self.pair_touch = np.ones(n_pairs, np.int8)
         H = self.model.history_width
         self.pair_torque = np.zeros((n_pairs if self.model.tangential != "none" else 0, 3))
         self.pair_roll = np.zeros((n_pairs if self.model.rolling != "none" else 0, 3))
@@ -292,9 +297,23 @@ class Simulation:
             self.pair_hist = np.zeros((0, 0))  # no history: zero columns, so no kernel writes
             self.wall_hist_flat = np.zeros((0, 0))
         self.pos_at_build = local["position"][:n_owned].copy()
+        self.wall_start, self.wall_index = build_wall_list(
+            local["position"], local["radius"], n_owned, self.wall_geometry, self.skin,
+            self.wall_hist_flat)
+        self.wall_force = np.zeros((len(self.wall_index), 6))
         self._omega = local["angular_velocity"] if self.rotation else np.zeros((0, 3))
         self._torque = self.owned_only["torque"] if self.rotation else np.zeros((0, 3))
         self._inertia = self.owned_only["inertia"] if self.rotation else np.zeros(0)
+
+    def _free_lists(self) -> None:
+        empty3 = np.zeros((0, 3))
+        self.pair_lo = self.pair_hi = np.zeros(0, np.uint32)
+        self.pair_force = self.pair_torque = self.pair_roll = empty3
+        self.pair_hist = np.zeros((0, 0))
+        self.pair_touch = np.zeros(0, np.int8)
+        self.adj_pair = np.zeros(0, np.uint32)
+        self.wall_index = np.zeros(0, np.int32)
+        self.wall_force = np.zeros((0, 6))
 
     def _collect_owned(self) -> dict:
         """The owned rows as a dict of arrays (copies), with springs written into the tables."""
@@ -314,6 +333,10 @@ class Simulation:
 
     def _rebuild(self) -> None:
         owned = self._collect_owned()
+        # the springs now live in the per-particle tables: free the pair and wall-list arrays
+        # (~330 of ~710 B per particle at N = 32000) before the copies that migration, sorting
+        # and the new lists make, rather than holding both generations at once
+        self._free_lists()
         # particles that left the open domain box are removed and counted
         pos = owned["position"]
         outside = np.any((pos < self.domain_lo) | (pos > self.domain_hi), axis=1)
@@ -366,18 +389,22 @@ class Simulation:
                                       self.params, self.model.normal_id, self.model.tangential_id,
                                       self.model.rolling_id, self.dt, self.pair_hist,
                                       self.pair_force, self.pair_torque, self.pair_roll,
-                                      self.n_owned, loc["gid"])
+                                      self.pair_touch, self.n_owned, loc["gid"])
         t1 = time.perf_counter()
-        w = self.walls
-        wall_contacts, wratio = accumulate_forces(
-            self.n_owned, self.adj_start, self.adj_pair, self.adj_sign, self.pair_force,
-            self.pair_torque, self.pair_roll, loc["position"], loc["velocity"], self._omega,
-            loc["radius"], loc["mass"], loc["material"], self.params, self.model.normal_id,
-            self.model.tangential_id, self.model.rolling_id, self.dt, self.wall_geometry,
-            self.wall_hist_flat, self.gravity,
-            self.owned_only["force"], self._torque)
+        wall_contacts, wratio = wall_forces(
+            self.n_owned, self.wall_start, self.wall_index, loc["position"], loc["velocity"],
+            self._omega, loc["radius"], loc["mass"], loc["material"], self.params,
+            self.model.normal_id, self.model.tangential_id, self.model.rolling_id, self.dt,
+            self.wall_geometry, self.wall_hist_flat, self.wall_force)
+        t2 = time.perf_counter()
+        accumulate_forces(
+            self.n_owned, self.adj_start, self.adj_pair, self.adj_mid, self.pair_force,
+            self.pair_torque, self.pair_roll, loc["radius"], loc["mass"],
+            self.model.tangential_id, self.model.rolling_id, self.wall_start, self.wall_force,
+            self.gravity, self.owned_only["force"], self._torque)
         self.timers["pairs"] += t1 - t0
-        self.timers["accumulate"] += time.perf_counter() - t1
+        self.timers["walls"] += t2 - t1
+        self.timers["accumulate"] += time.perf_counter() - t2
         self.last_contacts = contacts
         self.last_wall_contacts = wall_contacts
         self.last_overlap_ratio = max(ratio, wratio)
@@ -391,8 +418,12 @@ class Simulation:
                            self._inertia, self.rotation, self.pos_at_build)
         t1 = time.perf_counter()
         self.timers["integrate"] += t1 - t0
-        flags = self.comm.allreduce_array(
-            np.array([worst, self.last_overlap_ratio, 0.0 if math.isfinite(worst) else 1.0]), "max")
+        flags = self._flags_out
+        send = self._flags_in
+        send[0] = worst
+        send[1] = self.last_overlap_ratio
+        send[2] = 0.0 if math.isfinite(worst) else 1.0
+        self.comm.allreduce_into(send, flags, "max")
         if not math.isfinite(flags[0]) or flags[2] > 0:
             raise InstabilityError(f"step {self.step}, t = {self.time:.6g} s: non-finite particle "
                                    f"positions; {self._dt_advice()}")

@@ -142,3 +142,34 @@ def wall_separation(x, y, z, geom, w):
     if d > 0.0:
         return d, dx / d, dy / d, dz / d
     return 0.0, geom[w, G_NORMAL], geom[w, G_NORMAL + 1], geom[w, G_NORMAL + 2]
+
+
+@njit(cache=True)
+def build_wall_list(pos, radius, n_owned, geom, skin, wall_hist):
+    """Per owned row, the walls within its radius + skin (CSR, wall-index order).
+
+    Between two neighbour-list builds no particle moves more than skin/2, and walls do not move,
+    so a wall not listed cannot touch the particle before the next build: the per-step force
+    loop visits only listed walls (in a box of five planes most particles are near none).
+    A spring of an unlisted (particle, wall) pair is zeroed here: the particle is out of that
+    contact, so the full scan would have zeroed it anyway.
+
+    pos (n, 3) [m], radius (n,) [m], geom: WallSet.geometry; wall_hist (n_owned * n_walls, H)
+    or (0, 0). Returns wall_start (n_owned + 1,) int64 and wall_index (entries,) int32.
+    """
+    n_walls = geom.shape[0]
+    start = np.zeros(n_owned + 1, np.int64)
+    index = np.empty(n_owned * n_walls, np.int32)
+    m = 0
+    for i in range(n_owned):
+        for w in range(n_walls):
+            d, _, _, _ = wall_separation(pos[i, 0], pos[i, 1], pos[i, 2], geom, w)
+            if d < radius[i] + skin:
+                index[m] = w
+                m += 1
+            elif wall_hist.shape[0] > 0:
+                h = i * n_walls + w
+                for c in range(wall_hist.shape[1]):
+                    wall_hist[h, c] = 0.0
+        start[i + 1] = m
+    return start, index[:m].copy()

@@ -91,7 +91,8 @@ POUR_DT = 5e-6
 POUR_FRACTION = 0.25               # packing fraction of the random block that is poured
 BEDS = {4000: (0.2, 0.03), 32000: (0.8, 0.06), 128000: (1.6, 0.12)}   # box length x, width y
 DEFAULT_STEPS = {4000: 2000, 32000: 500, 128000: 150}
-PHASES = ("integrate", "rebuild", "ghosts", "pairs", "accumulate", "diagnostics", "output")
+PHASES = ("integrate", "rebuild", "ghosts", "pairs", "walls", "accumulate", "diagnostics",
+          "output")
 BEGIN, END = "<!-- bench:results:begin -->", "<!-- bench:results:end -->"
 
 

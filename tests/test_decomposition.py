@@ -230,6 +230,17 @@ def test_selfcomm_semantics():
     dst = {0: np.zeros(4)}
     c.exchange_into({0: np.arange(4.0)}, dst)
     assert dst[0].tolist() == [0, 1, 2, 3]
+    src = {0: np.arange(4.0)}
+    prepared = c.persistent_exchange(src, dst)
+    src[0][...] = 7.0
+    prepared.run()
+    assert dst[0].tolist() == [7, 7, 7, 7]
+    prepared.close()
+    with pytest.raises(RuntimeError, match="closed"):
+        prepared.run()
+    out = np.zeros(2)
+    c.allreduce_into(np.array([1.5, -2.0]), out, "max")
+    assert out.tolist() == [1.5, -2.0]
     buf, counts = c.alltoallv(np.arange(5, dtype=np.uint8), [5])
     assert buf.tolist() == [0, 1, 2, 3, 4] and counts.tolist() == [5]
     assert isinstance(dc.world_comm(), SelfComm) or dc.world_comm().size > 1

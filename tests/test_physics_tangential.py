@@ -19,8 +19,8 @@ import math
 import numpy as np
 import pytest
 
-from pdem.contact.kernel import (N_PARAMS, NORMAL_HERTZ, P_E_EFF, P_G_EFF, P_MU, P_ZETA_N,
-                                 P_ZETA_T, TANGENTIAL_MINDLIN, contact_force)
+from pdem.contact.kernel import (N_PARAMS, NORMAL_HERTZ, P_E_EFF, P_G_EFF, P_KT_KN_ROOT, P_MU,
+                                 P_ZETA_N, P_ZETA_T, TANGENTIAL_MINDLIN, contact_force)
 from pdem.scene import parse_scene
 from pdem.simulation import Simulation
 
@@ -251,6 +251,7 @@ def _params(mu, zeta=0.1):
     prm[P_ZETA_N] = zeta
     prm[P_ZETA_T] = zeta
     prm[P_MU] = mu
+    prm[P_KT_KN_ROOT] = math.sqrt(6.0 * prm[P_G_EFF] / prm[P_E_EFF])   # as ContactModel fills it
     return prm
 
 

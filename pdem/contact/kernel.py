@@ -43,7 +43,8 @@ P_K_LIN = 5          # linear normal stiffness [N/m]
 P_K_LIN_PER_MASS = 6  # linear normal stiffness per effective mass [1/s^2]
 P_MU_ROLL = 7        # rolling friction coefficient [-]: limiting torque mu_r R* Fn
 P_ETA_ROLL = 8       # epsd rolling dashpot damping ratio [-]
-N_PARAMS = 9
+P_KT_KN_ROOT = 9     # hertz + mindlin: sqrt(Kt / Kn) = sqrt(8 G* / (4/3 E*)) = sqrt(6 G*/E*) [-]
+N_PARAMS = 10
 
 # sub-model ids (``none`` is a real sub-model with id 0 where it exists)
 NORMAL_HERTZ = 0
@@ -137,9 +138,91 @@ def rolling_torque(nx, ny, nz, wx, wy, wz, fn, R_eff, I_eff, kn, params, mi, mj,
 
 
 @njit(cache=True, inline="always")
+def contact_law(nx, ny, nz, overlap, vx, vy, vz, R_eff, M_eff, E_eff, G_eff, zeta_n, zeta_t, mu,
+                k_lin, k_lin_per_mass, kt_kn_root, hertz, tangential, sx, sy, sz, dt):
+    """The contact law of the module docstring for one contact, as a pure function.
+
+    n [-] unit normal towards i; overlap [m] > 0; v [m/s] relative contact velocity; R_eff [m],
+    M_eff [kg]; E_eff, G_eff [Pa], zeta_n, zeta_t, mu [-], k_lin [N/m], k_lin_per_mass [1/s^2],
+    kt_kn_root = sqrt(6 G*/E*) [-] (the parameter table's columns for this pair); hertz /
+    tangential select the sub-models; (sx, sy, sz) [m] the stored tangential spring; dt [s].
+    Returns (Fx, Fy, Fz, Tx, Ty, Tz, sx', sy', sz', Fn, Kn): F [N] on i, T = n x Ft [N], the
+    updated spring [m], the normal force magnitude [N] and Kn [N/m].
+
+    Written without data-dependent control flow other than simple selects, so that the block
+    loop of ``pair_forces`` vectorises (SIMD lanes compute the same IEEE operations as the
+    scalar code: results do not depend on a contact's position in a block, which keeps serial
+    and parallel runs bit-identical). Walls and tests call it through ``contact_force``.
+
+    Square roots and divisions are what this law waits on, so they are shared where the algebra
+    allows: Nt = 2 zeta_t sqrt(Kt M*) = 2 zeta_t sqrt(Kn M*) sqrt(Kt/Kn) with the constant
+    Kt/Kn = 6 G*/E* for hertz + mindlin; the spring's two rescalings (rotation, loading) take
+    one sqrt of a product; the Coulomb cap one division. 5 sqrt and 2 divisions per contact.
+    """
+    vn = vx * nx + vy * ny + vz * nz
+    sqrt_ro = math.sqrt(R_eff * overlap)
+    kn = 4.0 / 3.0 * E_eff * sqrt_ro if hertz else k_lin + k_lin_per_mass * M_eff
+    root_kn_m = math.sqrt(kn * M_eff)
+    fn = kn * overlap - 2.0 * zeta_n * root_kn_m * vn
+    fn = max(fn, 0.0)               # never attractive
+    if not tangential:
+        return fn * nx, fn * ny, fn * nz, 0.0, 0.0, 0.0, sx, sy, sz, fn, kn
+    # tangential relative velocity
+    tvx = vx - vn * nx
+    tvy = vy - vn * ny
+    tvz = vz - vn * nz
+    # rotate the stored spring into the current tangent plane, keeping its length: scale the
+    # projection by sqrt(|xi|^2 / |xi_projected|^2) (1 when the projection vanishes)
+    old2 = sx * sx + sy * sy + sz * sz
+    sn = sx * nx + sy * ny + sz * nz
+    px = sx - sn * nx
+    py = sy - sn * ny
+    pz = sz - sn * nz
+    new2 = px * px + py * py + pz * pz
+    num = old2 if new2 > 0.0 else 1.0
+    den = new2 if new2 > 0.0 else 1.0
+    # loading (overlap growing): Kt grows as sqrt(delta); keep the stored elastic force Kt |xi|
+    # fixed instead of letting it grow with no tangential work done (the Mindlin-Deresiewicz
+    # loading rule as simplified by Thornton & Yin 1991): a further factor
+    # sqrt(delta_prev / delta), with delta_prev = delta + v_n dt. While unloading the force
+    # falls with Kt, as it must.
+    if vn < 0.0:
+        num *= max(overlap + vn * dt, 0.0)
+        den *= overlap
+    scale = math.sqrt(num / den)
+    sx = px * scale + tvx * dt
+    sy = py * scale + tvy * dt
+    sz = pz * scale + tvz * dt
+    kt = 8.0 * G_eff * sqrt_ro
+    nt = 2.0 * zeta_t * (root_kn_m * kt_kn_root if hertz else math.sqrt(kt * M_eff))
+    ftx = -kt * sx - nt * tvx
+    fty = -kt * sy - nt * tvy
+    ftz = -kt * sz - nt * tvz
+    ft2 = ftx * ftx + fty * fty + ftz * ftz
+    limit = mu * fn
+    if ft2 > limit * limit:
+        # gross sliding: cap the force at mu Fn, and let the spring hold exactly the capped
+        # force (xi = -Ft / Kt). ft2 > 0 here implies Kt > 0: with Kt = 0 both Ft terms vanish.
+        r = 1.0 / (math.sqrt(ft2) * kt)
+        cap = limit * kt * r
+        hold = -limit * r
+        sx = ftx * hold
+        sy = fty * hold
+        sz = ftz * hold
+        ftx *= cap
+        fty *= cap
+        ftz *= cap
+    # n x Ft
+    tx = ny * ftz - nz * fty
+    ty = nz * ftx - nx * ftz
+    tz = nx * fty - ny * ftx
+    return fn * nx + ftx, fn * ny + fty, fn * nz + ftz, tx, ty, tz, sx, sy, sz, fn, kn
+
+
+@njit(cache=True, inline="always")
 def contact_force(nx, ny, nz, overlap, vx, vy, vz, R_eff, M_eff, params, mi, mj, normal_model,
                   tangential_model, dt, hist, h):
-    """Contact force on body i for one contact (see module docstring).
+    """Contact force on body i for one contact (see module docstring; ``contact_law``).
 
     n [-] unit normal towards i; overlap [m] > 0; v [m/s] relative contact velocity;
     params[mi, mj]: the pair's parameter row (indexed in place: a row view per contact costs
@@ -147,74 +230,215 @@ def contact_force(nx, ny, nz, overlap, vx, vy, vz, R_eff, M_eff, params, mi, mj,
     place (unused when tangential_model == TANGENTIAL_NONE).
     Returns (Fx, Fy, Fz, Tx, Ty, Tz) with F [N] the force on i and T = n x Ft [N].
     """
-    vn = vx * nx + vy * ny + vz * nz
-    sqrt_ro = math.sqrt(R_eff * overlap)
-    kn = normal_stiffness(overlap, R_eff, M_eff, params, mi, mj, normal_model)
-    fn = kn * overlap - 2.0 * params[mi, mj, P_ZETA_N] * math.sqrt(kn * M_eff) * vn
-    if fn < 0.0:
-        fn = 0.0
-    if tangential_model == TANGENTIAL_NONE:
-        return fn * nx, fn * ny, fn * nz, 0.0, 0.0, 0.0
+    tangential = tangential_model != TANGENTIAL_NONE
+    if tangential:
+        sx = hist[h, 0]
+        sy = hist[h, 1]
+        sz = hist[h, 2]
+    else:
+        sx = 0.0
+        sy = 0.0
+        sz = 0.0
+    fx, fy, fz, tx, ty, tz, sx, sy, sz, _, _ = contact_law(
+        nx, ny, nz, overlap, vx, vy, vz, R_eff, M_eff, params[mi, mj, P_E_EFF],
+        params[mi, mj, P_G_EFF], params[mi, mj, P_ZETA_N], params[mi, mj, P_ZETA_T],
+        params[mi, mj, P_MU], params[mi, mj, P_K_LIN], params[mi, mj, P_K_LIN_PER_MASS],
+        params[mi, mj, P_KT_KN_ROOT], normal_model == NORMAL_HERTZ, tangential, sx, sy, sz, dt)
+    if tangential:
+        hist[h, 0] = sx
+        hist[h, 1] = sy
+        hist[h, 2] = sz
+    return fx, fy, fz, tx, ty, tz
 
-    # tangential relative velocity
-    tvx = vx - vn * nx
-    tvy = vy - vn * ny
-    tvz = vz - vn * nz
-    # rotate the stored spring into the current tangent plane, keeping its length
-    sx, sy, sz, old2 = rotate_into_tangent_plane(hist[h, 0], hist[h, 1], hist[h, 2], nx, ny, nz)
-    if vn < 0.0 and old2 > 0.0:
-        # loading (overlap growing): Kt grows as sqrt(delta); keep the stored elastic force
-        # Kt |xi| fixed instead of letting it grow with no tangential work done (the
-        # Mindlin-Deresiewicz loading rule as simplified by Thornton & Yin 1991). The previous
-        # overlap is delta + v_n dt. While unloading the force falls with Kt, as it must.
-        prev = overlap + vn * dt
-        scale = math.sqrt(prev / overlap) if prev > 0.0 else 0.0
-        sx *= scale
-        sy *= scale
-        sz *= scale
-    sx += tvx * dt
-    sy += tvy * dt
-    sz += tvz * dt
-    kt = 8.0 * params[mi, mj, P_G_EFF] * sqrt_ro
-    nt = 2.0 * params[mi, mj, P_ZETA_T] * math.sqrt(kt * M_eff)
-    ftx = -kt * sx - nt * tvx
-    fty = -kt * sy - nt * tvy
-    ftz = -kt * sz - nt * tvz
-    ft2 = ftx * ftx + fty * fty + ftz * ftz
-    limit = params[mi, mj, P_MU] * fn
-    if ft2 > limit * limit:
-        # gross sliding: cap the force, and let the spring hold exactly the capped force
-        if ft2 > 0.0:
-            scale = limit / math.sqrt(ft2)
-            ftx *= scale
-            fty *= scale
-            ftz *= scale
-        if kt > 0.0:
-            sx = -ftx / kt
-            sy = -fty / kt
-            sz = -ftz / kt
-    hist[h, 0] = sx
-    hist[h, 1] = sy
-    hist[h, 2] = sz
-    # n x Ft
-    tx = ny * ftz - nz * fty
-    ty = nz * ftx - nx * ftz
-    tz = nx * fty - ny * ftx
-    return fn * nx + ftx, fn * ny + fty, fn * nz + ftz, tx, ty, tz
+
+# Pair kernel in blocks. The listed pairs are scanned in order; each touching pair's inputs are
+# copied into a block buffer (one row of BLOCK values per quantity), the contact law runs over
+# the whole block in a loop without branches, which LLVM turns into SIMD code (measured 1.5x on
+# the pair kernel), and the results are written back per pair. The law's many sqrt and
+# divisions are what the scalar loop waited on; SIMD lanes do them four (AVX2) at a time.
+BLOCK = 64
+(_DX, _DY, _DZ, _RA, _RB, _MA, _MB, _VX, _VY, _VZ, _WX, _WY, _WZ, _SX, _SY, _SZ,
+ _E, _G, _ZN, _ZT, _MU, _KL, _KLM, _KR,
+ _FX, _FY, _FZ, _TX, _TY, _TZ, _OSX, _OSY, _OSZ, _RATIO, _NX, _NY, _NZ, _FN, _REFF, _KN,
+ _N_ROWS) = range(41)
+COEFFICIENT_COLUMNS = (P_E_EFF, P_G_EFF, P_ZETA_N, P_ZETA_T, P_MU, P_K_LIN, P_K_LIN_PER_MASS,
+                        P_KT_KN_ROOT)
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _contact_block_loop(b, m, uniform, coef, hertz, tangential, dt):
+    for k in range(m):
+        dx = b[_DX * BLOCK + k]
+        dy = b[_DY * BLOCK + k]
+        dz = b[_DZ * BLOCK + k]
+        dist = math.sqrt(dx * dx + dy * dy + dz * dz)
+        ra = b[_RA * BLOCK + k]
+        rb = b[_RB * BLOCK + k]
+        ma = b[_MA * BLOCK + k]
+        mb = b[_MB * BLOCK + k]
+        rsum = ra + rb
+        msum = ma + mb
+        # one division for 1/dist, R* = Ra Rb / (Ra + Rb) and M* = ma mb / (ma + mb)
+        inv = 1.0 / (dist * rsum * msum)
+        inv_dist = rsum * msum * inv
+        nx = dx * inv_dist
+        ny = dy * inv_dist
+        nz = dz * inv_dist
+        overlap = rsum - dist
+        R_eff = ra * rb * (dist * msum) * inv
+        M_eff = ma * mb * (dist * rsum) * inv
+        wx = b[_WX * BLOCK + k]
+        wy = b[_WY * BLOCK + k]
+        wz = b[_WZ * BLOCK + k]
+        # v -= (R_a w_a + R_b w_b) x n
+        vx = b[_VX * BLOCK + k] - (wy * nz - wz * ny)
+        vy = b[_VY * BLOCK + k] - (wz * nx - wx * nz)
+        vz = b[_VZ * BLOCK + k] - (wx * ny - wy * nx)
+        if uniform:
+            E = coef[0]
+            G = coef[1]
+            zn = coef[2]
+            zt = coef[3]
+            mu = coef[4]
+            kl = coef[5]
+            klm = coef[6]
+            kr = coef[7]
+        else:
+            E = b[_E * BLOCK + k]
+            G = b[_G * BLOCK + k]
+            zn = b[_ZN * BLOCK + k]
+            zt = b[_ZT * BLOCK + k]
+            mu = b[_MU * BLOCK + k]
+            kl = b[_KL * BLOCK + k]
+            klm = b[_KLM * BLOCK + k]
+            kr = b[_KR * BLOCK + k]
+        fx, fy, fz, tx, ty, tz, sx, sy, sz, fn, kn = contact_law(
+            nx, ny, nz, overlap, vx, vy, vz, R_eff, M_eff, E, G, zn, zt, mu, kl, klm, kr, hertz,
+            tangential, b[_SX * BLOCK + k], b[_SY * BLOCK + k], b[_SZ * BLOCK + k], dt)
+        b[_FX * BLOCK + k] = fx
+        b[_FY * BLOCK + k] = fy
+        b[_FZ * BLOCK + k] = fz
+        b[_TX * BLOCK + k] = tx
+        b[_TY * BLOCK + k] = ty
+        b[_TZ * BLOCK + k] = tz
+        b[_OSX * BLOCK + k] = sx
+        b[_OSY * BLOCK + k] = sy
+        b[_OSZ * BLOCK + k] = sz
+        b[_RATIO * BLOCK + k] = overlap / min(ra, rb)
+        b[_NX * BLOCK + k] = nx
+        b[_NY * BLOCK + k] = ny
+        b[_NZ * BLOCK + k] = nz
+        b[_FN * BLOCK + k] = fn
+        b[_REFF * BLOCK + k] = R_eff
+        b[_KN * BLOCK + k] = kn
+
+
+@njit(cache=True, error_model="numpy")
+def _contact_block(b, m, uniform, coef, hertz, tangential, dt):
+    """Contact law (``contact_law``) for the m <= BLOCK contacts staged in the block buffer b.
+
+    b (_N_ROWS * BLOCK,) float64: row r of contact k at b[r * BLOCK + k]; inputs are the
+    centre offset lo - hi [m], radii [m], masses [kg], relative velocity [m/s], R_lo w_lo +
+    R_hi w_hi [m/s], spring [m] and (unless ``uniform``) the parameter columns; coef holds
+    the parameter columns (COEFFICIENT_COLUMNS) when every contact has the same materials.
+    Outputs: force on lo [N], n x Ft [N], new spring [m], overlap / smaller radius, unit
+    normal, Fn [N], R* [m], Kn [N/m].
+    error_model="numpy": no Python division checks, whose branches would stop vectorisation
+    (the divisors are distances, masses and radii of touching pairs, all > 0).
+    The loop is inlined once per sub-model combination with literal flags, so that each copy
+    is compiled without the branches (and square roots) of the sub-models it does not use.
+    """
+    if hertz:
+        if tangential:
+            _contact_block_loop(b, m, uniform, coef, True, True, dt)
+        else:
+            _contact_block_loop(b, m, uniform, coef, True, False, dt)
+    else:
+        if tangential:
+            _contact_block_loop(b, m, uniform, coef, False, True, dt)
+        else:
+            _contact_block_loop(b, m, uniform, coef, False, False, dt)
+
+
+# Block rows (WB_*) of contacts whose normal and overlap are known before the law runs (walls: the
+# normal comes from the wall's geometry, R* = R_i and M* = m_i).
+(WB_NX, WB_NY, WB_NZ, WB_OV, WB_R, WB_M, WB_VX, WB_VY, WB_VZ, WB_SX, WB_SY, WB_SZ,
+ WB_E, WB_G, WB_ZN, WB_ZT, WB_MU, WB_KL, WB_KLM, WB_KR,
+ WB_FX, WB_FY, WB_FZ, WB_TX, WB_TY, WB_TZ, WB_OSX, WB_OSY, WB_OSZ, WB_FN, WB_KN, WB_ROWS) = range(32)
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _given_normal_block_loop(b, m, uniform, coef, hertz, tangential, dt):
+    for k in range(m):
+        if uniform:
+            E = coef[0]
+            G = coef[1]
+            zn = coef[2]
+            zt = coef[3]
+            mu = coef[4]
+            kl = coef[5]
+            klm = coef[6]
+            kr = coef[7]
+        else:
+            E = b[WB_E * BLOCK + k]
+            G = b[WB_G * BLOCK + k]
+            zn = b[WB_ZN * BLOCK + k]
+            zt = b[WB_ZT * BLOCK + k]
+            mu = b[WB_MU * BLOCK + k]
+            kl = b[WB_KL * BLOCK + k]
+            klm = b[WB_KLM * BLOCK + k]
+            kr = b[WB_KR * BLOCK + k]
+        fx, fy, fz, tx, ty, tz, sx, sy, sz, fn, kn = contact_law(
+            b[WB_NX * BLOCK + k], b[WB_NY * BLOCK + k], b[WB_NZ * BLOCK + k], b[WB_OV * BLOCK + k],
+            b[WB_VX * BLOCK + k], b[WB_VY * BLOCK + k], b[WB_VZ * BLOCK + k], b[WB_R * BLOCK + k],
+            b[WB_M * BLOCK + k], E, G, zn, zt, mu, kl, klm, kr, hertz, tangential,
+            b[WB_SX * BLOCK + k], b[WB_SY * BLOCK + k], b[WB_SZ * BLOCK + k], dt)
+        b[WB_FX * BLOCK + k] = fx
+        b[WB_FY * BLOCK + k] = fy
+        b[WB_FZ * BLOCK + k] = fz
+        b[WB_TX * BLOCK + k] = tx
+        b[WB_TY * BLOCK + k] = ty
+        b[WB_TZ * BLOCK + k] = tz
+        b[WB_OSX * BLOCK + k] = sx
+        b[WB_OSY * BLOCK + k] = sy
+        b[WB_OSZ * BLOCK + k] = sz
+        b[WB_FN * BLOCK + k] = fn
+        b[WB_KN * BLOCK + k] = kn
+
+
+@njit(cache=True, error_model="numpy")
+def given_normal_block(b, m, uniform, coef, hertz, tangential, dt):
+    """``contact_law`` for m <= BLOCK contacts staged in b (WB_ROWS * BLOCK,) with their unit
+    normal, overlap [m], R* [m], M* [kg], relative contact velocity [m/s], spring [m] and
+    (unless ``uniform``; then ``coef``) the parameter columns COEFFICIENT_COLUMNS. Outputs:
+    force [N], n x Ft [N], new spring [m], Fn [N], Kn [N/m]. Vectorised like _contact_block."""
+    if hertz:
+        if tangential:
+            _given_normal_block_loop(b, m, uniform, coef, True, True, dt)
+        else:
+            _given_normal_block_loop(b, m, uniform, coef, True, False, dt)
+    else:
+        if tangential:
+            _given_normal_block_loop(b, m, uniform, coef, False, True, dt)
+        else:
+            _given_normal_block_loop(b, m, uniform, coef, False, False, dt)
 
 
 @njit(cache=True)
 def pair_forces(pair_lo, pair_hi, pos, vel, omega, radius, mass, mat, params, normal_model,
                 tangential_model, rolling_model, dt, hist, pair_force, pair_torque, pair_roll,
-                n_owned, gid):
+                pair_touch, n_owned, gid):
     """Evaluate every listed pair once, in canonical orientation (lo = the lower particle id).
 
-    pair_lo, pair_hi: (n_pairs,) local rows; pos, vel (n_local, 3); omega (n_local, 3) or (0, 3)
+    pair_lo, pair_hi: (n_pairs,) uint32 local rows (unsigned: Numba then skips the
+    negative-index wraparound on every particle array access); pos, vel (n_local, 3); omega (n_local, 3) or (0, 3)
     without rotation; radius, mass (n_local,); mat (n_local,) int; hist (n_pairs, 3) or (0, 3);
     pair_force (n_pairs, 3) [N] force on lo; pair_torque (n_pairs, 3) [N] n x Ft (or (0, 3));
-    pair_roll (n_pairs, 3) [N m] rolling torque on lo (hi gets minus it; (0, 3) without rolling).
+    pair_roll (n_pairs, 3) [N m] rolling torque on lo (hi gets minus it; (0, 3) without rolling);
+    pair_touch (n_pairs,) int8: 1 where the pair touched at the last evaluation (kept here).
     hist columns: 0-2 tangential spring (mindlin), then 3 for the epsd rolling spring.
-    Pairs out of contact get zero force and their springs are reset.
+    Pairs out of contact get zero force and their springs are reset (written only when the pair
+    has just come apart: the zeros of a pair that stays apart are already there).
 
     Returns (contacts, max_overlap_ratio): contacts counts touching pairs whose lo row is owned
     (so that every pair is counted on exactly one rank); the ratio is overlap / smaller radius.
@@ -222,19 +446,41 @@ def pair_forces(pair_lo, pair_hi, pos, vel, omega, radius, mass, mat, params, no
     n_pairs = pair_lo.shape[0]
     tangential = tangential_model != TANGENTIAL_NONE
     rolling = rolling_model != ROLLING_NONE
+    hertz = normal_model == NORMAL_HERTZ
     n_hist = hist.shape[1]
     roll_col = 3 if tangential else 0
+    # one material pair for every contact (the usual case): its parameters need no staging
+    uniform = True
+    for i in range(mat.shape[0]):
+        if mat[i] != mat[0]:
+            uniform = False
+            break
+    coef = np.zeros(len(COEFFICIENT_COLUMNS))
+    if uniform and mat.shape[0] > 0:
+        for c in range(len(COEFFICIENT_COLUMNS)):
+            coef[c] = params[mat[0], mat[0], COEFFICIENT_COLUMNS[c]]
+    b = np.empty(_N_ROWS * BLOCK)
+    touching = np.empty(n_pairs, np.uint32)
     contacts = 0
     max_ratio = 0.0
+    n_touch = 0
+    # pass 1: which pairs touch, as a compaction without branches (bitwise & instead of `and`):
+    # whether a listed pair touches is a coin toss for the branch predictor, and the
+    # short-circuit branches made this scan 2.7x slower. The one branch left, "has just come
+    # apart", is rare and well predicted.
     for p in range(n_pairs):
         a = pair_lo[p]
-        b = pair_hi[p]
-        dx = pos[a, 0] - pos[b, 0]
-        dy = pos[a, 1] - pos[b, 1]
-        dz = pos[a, 2] - pos[b, 2]
-        rsum = radius[a] + radius[b]
+        c = pair_hi[p]
+        dx = pos[a, 0] - pos[c, 0]
+        dy = pos[a, 1] - pos[c, 1]
+        dz = pos[a, 2] - pos[c, 2]
+        rsum = radius[a] + radius[c]
         d2 = dx * dx + dy * dy + dz * dz
-        if d2 >= rsum * rsum or d2 == 0.0:
+        t = (d2 < rsum * rsum) & (d2 != 0.0)
+        touching[n_touch] = p
+        n_touch += np.int64(t)
+        contacts += np.int64(t & (a < n_owned))
+        if pair_touch[p] > t:
             pair_force[p, 0] = 0.0
             pair_force[p, 1] = 0.0
             pair_force[p, 2] = 0.0
@@ -246,58 +492,72 @@ def pair_forces(pair_lo, pair_hi, pos, vel, omega, radius, mass, mat, params, no
                 pair_roll[p, 0] = 0.0
                 pair_roll[p, 1] = 0.0
                 pair_roll[p, 2] = 0.0
-            for c in range(n_hist):
-                hist[p, c] = 0.0
-            continue
-        dist = math.sqrt(d2)
-        inv = 1.0 / dist
-        nx = dx * inv
-        ny = dy * inv
-        nz = dz * inv
-        overlap = rsum - dist
-        ra = radius[a]
-        rb = radius[b]
-        vx = vel[a, 0] - vel[b, 0]
-        vy = vel[a, 1] - vel[b, 1]
-        vz = vel[a, 2] - vel[b, 2]
-        if tangential:
-            wx = ra * omega[a, 0] + rb * omega[b, 0]
-            wy = ra * omega[a, 1] + rb * omega[b, 1]
-            wz = ra * omega[a, 2] + rb * omega[b, 2]
-            # v -= w x n
-            vx -= wy * nz - wz * ny
-            vy -= wz * nx - wx * nz
-            vz -= wx * ny - wy * nx
-        R_eff = ra * rb / rsum
-        ma = mass[a]
-        mb = mass[b]
-        M_eff = ma * mb / (ma + mb)
-        fx, fy, fz, tx, ty, tz = contact_force(nx, ny, nz, overlap, vx, vy, vz, R_eff, M_eff,
-                                               params, mat[a], mat[b], normal_model,
-                                               tangential_model, dt, hist, p)
-        pair_force[p, 0] = fx
-        pair_force[p, 1] = fy
-        pair_force[p, 2] = fz
-        if tangential:
-            pair_torque[p, 0] = tx
-            pair_torque[p, 1] = ty
-            pair_torque[p, 2] = tz
-        if rolling:
-            fn = fx * nx + fy * ny + fz * nz
-            Ia = 1.4 * ma * ra * ra     # I + m R^2 of a sphere, about its contact point
-            Ib = 1.4 * mb * rb * rb
-            kn = normal_stiffness(overlap, R_eff, M_eff, params, mat[a], mat[b], normal_model)
-            mx, my, mz = rolling_torque(nx, ny, nz, omega[a, 0] - omega[b, 0],
-                                        omega[a, 1] - omega[b, 1], omega[a, 2] - omega[b, 2],
-                                        fn, R_eff, Ia * Ib / (Ia + Ib), kn, params, mat[a],
-                                        mat[b], rolling_model, dt, hist, p, roll_col)
-            pair_roll[p, 0] = mx
-            pair_roll[p, 1] = my
-            pair_roll[p, 2] = mz
-        if a < n_owned:
-            contacts += 1
-        rmin = ra if ra < rb else rb
-        ratio = overlap / rmin
-        if ratio > max_ratio:
-            max_ratio = ratio
+            for q in range(n_hist):
+                hist[p, q] = 0.0
+        pair_touch[p] = np.int8(t)
+    # pass 2: the touching pairs in blocks: stage, evaluate (SIMD), write back
+    for first in range(0, n_touch, BLOCK):
+        m = min(BLOCK, n_touch - first)
+        for k in range(m):
+            p = touching[first + k]
+            a = pair_lo[p]
+            c = pair_hi[p]
+            ra = radius[a]
+            rb = radius[c]
+            b[_DX * BLOCK + k] = pos[a, 0] - pos[c, 0]
+            b[_DY * BLOCK + k] = pos[a, 1] - pos[c, 1]
+            b[_DZ * BLOCK + k] = pos[a, 2] - pos[c, 2]
+            b[_RA * BLOCK + k] = ra
+            b[_RB * BLOCK + k] = rb
+            b[_MA * BLOCK + k] = mass[a]
+            b[_MB * BLOCK + k] = mass[c]
+            b[_VX * BLOCK + k] = vel[a, 0] - vel[c, 0]
+            b[_VY * BLOCK + k] = vel[a, 1] - vel[c, 1]
+            b[_VZ * BLOCK + k] = vel[a, 2] - vel[c, 2]
+            if tangential:
+                b[_WX * BLOCK + k] = ra * omega[a, 0] + rb * omega[c, 0]
+                b[_WY * BLOCK + k] = ra * omega[a, 1] + rb * omega[c, 1]
+                b[_WZ * BLOCK + k] = ra * omega[a, 2] + rb * omega[c, 2]
+                b[_SX * BLOCK + k] = hist[p, 0]
+                b[_SY * BLOCK + k] = hist[p, 1]
+                b[_SZ * BLOCK + k] = hist[p, 2]
+            else:
+                # without tangential forces the contact points' spin does not enter
+                for r in (_WX, _WY, _WZ, _SX, _SY, _SZ):
+                    b[r * BLOCK + k] = 0.0
+            if not uniform:
+                mi = mat[a]
+                mj = mat[c]
+                for r in range(len(COEFFICIENT_COLUMNS)):
+                    b[(_E + r) * BLOCK + k] = params[mi, mj, COEFFICIENT_COLUMNS[r]]
+        _contact_block(b, m, uniform, coef, hertz, tangential, dt)
+        for k in range(m):
+            q = touching[first + k]
+            pair_force[q, 0] = b[_FX * BLOCK + k]
+            pair_force[q, 1] = b[_FY * BLOCK + k]
+            pair_force[q, 2] = b[_FZ * BLOCK + k]
+            if tangential:
+                pair_torque[q, 0] = b[_TX * BLOCK + k]
+                pair_torque[q, 1] = b[_TY * BLOCK + k]
+                pair_torque[q, 2] = b[_TZ * BLOCK + k]
+                hist[q, 0] = b[_OSX * BLOCK + k]
+                hist[q, 1] = b[_OSY * BLOCK + k]
+                hist[q, 2] = b[_OSZ * BLOCK + k]
+            if rolling:
+                a = pair_lo[q]
+                c = pair_hi[q]
+                ra = radius[a]
+                rb = radius[c]
+                Ia = 1.4 * mass[a] * ra * ra     # I + m R^2 of a sphere, about its contact point
+                Ib = 1.4 * mass[c] * rb * rb
+                mx, my, mz = rolling_torque(b[_NX * BLOCK + k], b[_NY * BLOCK + k],
+                                            b[_NZ * BLOCK + k], omega[a, 0] - omega[c, 0],
+                                            omega[a, 1] - omega[c, 1], omega[a, 2] - omega[c, 2],
+                                            b[_FN * BLOCK + k], b[_REFF * BLOCK + k],
+                                            Ia * Ib / (Ia + Ib), b[_KN * BLOCK + k], params,
+                                            mat[a], mat[c], rolling_model, dt, hist, q, roll_col)
+                pair_roll[q, 0] = mx
+                pair_roll[q, 1] = my
+                pair_roll[q, 2] = mz
+            max_ratio = max(max_ratio, b[_RATIO * BLOCK + k])
     return contacts, max_ratio

@@ -22,7 +22,7 @@ import numpy as np
 from ..materials import pair_moduli, scaled_materials, interaction_lookup
 from . import damping as damping_models
 from .kernel import (N_PARAMS, NORMAL_HERTZ, NORMAL_LINEAR, P_E_EFF, P_ETA_ROLL, P_G_EFF,
-                     P_K_LIN, P_K_LIN_PER_MASS, P_MU, P_MU_ROLL, P_ZETA_N, P_ZETA_T,
+                     P_K_LIN, P_K_LIN_PER_MASS, P_KT_KN_ROOT, P_MU, P_MU_ROLL, P_ZETA_N, P_ZETA_T,
                      ROLLING_CONSTANT_TORQUE, ROLLING_EPSD, ROLLING_NONE, TANGENTIAL_MINDLIN,
                      TANGENTIAL_NONE)
 
@@ -113,6 +113,8 @@ class ContactModel:
                 row[P_ETA_ROLL] = c.rolling_damping if c.rolling == "epsd" else 0.0
                 row[P_K_LIN] = 0.0
                 row[P_K_LIN_PER_MASS] = 0.0
+                # sqrt(Kt/Kn) of hertz + mindlin, for the tangential dashpot (kernel.contact_law)
+                row[P_KT_KN_ROOT] = math.sqrt(6.0 * G_eff / E_eff) if E_eff > 0 else 0.0
                 if c.normal == "linear":
                     if c.linear_stiffness is not None:
                         row[P_K_LIN] = c.linear_stiffness

@@ -113,6 +113,15 @@ class Checker:
         assert np.array_equal(ghosts["x"], truth_x[gid])
         # preallocated buffers were reused
         assert buf_id == {p: b.__array_interface__["data"][0] for p, b in dec._ghost_plan.send_bufs.items()}
+        # a new array object under the same name: the refresh (which caches what it bound to)
+        # must read the new one, and a closed plan must rebind instead of using freed requests
+        owned["v"] = owned["v"] + 5.0
+        dec.refresh_ghosts(owned, ["v"], ghosts)
+        assert np.array_equal(ghosts["v"], v_of(gid, step) + 1007.0), "refresh read a stale array"
+        dec.close()
+        owned["v"] += 1.0
+        dec.refresh_ghosts(owned, ["v"], ghosts)
+        assert np.array_equal(ghosts["v"], v_of(gid, step) + 1008.0), "refresh after close() wrong"
         owned["kk"][...] = kk_orig
         owned["v"] = v_of(owned["id"], step)
         return ghosts
@@ -291,6 +300,26 @@ def comm_api(comm):
     comm.exchange_into(sends, recvs)
     for p in peers:
         assert np.all(recvs[p] == p * 10 + rank)
+    # the same exchange prepared once and run several times (persistent requests)
+    prepared = comm.persistent_exchange(sends, recvs)
+    for rep in range(3):
+        for p in peers:
+            sends[p][...] = rank * 10 + p + 100 * rep
+            recvs[p][...] = -1
+        prepared.run()
+        for p in peers:
+            assert np.all(recvs[p] == p * 10 + rank + 100 * rep), (rep, recvs[p])
+    prepared.close()
+    try:
+        prepared.run()
+        raise AssertionError("a closed persistent exchange ran")
+    except RuntimeError:
+        pass
+    # allocation-free reduction into a preallocated buffer
+    out = np.empty(3)
+    comm.allreduce_into(np.array([float(rank), -float(rank), 0.5]), out,
+                        "max")
+    assert out.tolist() == [size - 1, 0.0, 0.5], out
     # all-to-all: rank r sends (r + d) bytes of value r to rank d
     counts = np.array([rank + d for d in range(size)], dtype=np.int64)
     sendbuf = np.full(int(counts.sum()), rank, dtype=np.uint8)
