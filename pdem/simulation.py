@@ -280,6 +280,7 @@ class Simulation:
         self.pair_force = np.zeros((n_pairs, 3))
         # 1 = "may hold non-zero force or spring": every pair starts so, the pair kernel keeps it
         self.pair_touch = np.ones(n_pairs, np.int8)
+        self.pair_scratch = np.empty(n_pairs, np.uint32)
         H = self.model.history_width
         self.pair_torque = np.zeros((n_pairs if self.model.tangential != "none" else 0, 3))
         self.pair_roll = np.zeros((n_pairs if self.model.rolling != "none" else 0, 3))
@@ -311,6 +312,7 @@ class Simulation:
         self.pair_force = self.pair_torque = self.pair_roll = empty3
         self.pair_hist = np.zeros((0, 0))
         self.pair_touch = np.zeros(0, np.int8)
+        self.pair_scratch = np.zeros(0, np.uint32)
         self.adj_pair = np.zeros(0, np.uint32)
         self.wall_index = np.zeros(0, np.int32)
         self.wall_force = np.zeros((0, 6))
@@ -389,7 +391,8 @@ class Simulation:
                                       self.params, self.model.normal_id, self.model.tangential_id,
                                       self.model.rolling_id, self.dt, self.pair_hist,
                                       self.pair_force, self.pair_torque, self.pair_roll,
-                                      self.pair_touch, self.n_owned, loc["gid"])
+                                      self.pair_touch, self.pair_scratch, self.n_owned,
+                                      loc["gid"])
         t1 = time.perf_counter()
         wall_contacts, wratio = wall_forces(
             self.n_owned, self.wall_start, self.wall_index, loc["position"], loc["velocity"],
