@@ -74,3 +74,18 @@ def kinetic_energy_stats(n_owned, vel, mass, omega, inertia, rotation):
             best = e
             best_row = i
     return best, best_row, total
+
+
+@njit(cache=True)
+def gravity_potential(n_owned, pos, mass, gravity):
+    """Per-rank partials: (gravitational potential energy -sum m (x . g) [J], total mass [kg]).
+
+    A loop rather than NumPy's ``mass @ (pos @ g)``, which goes through BLAS and may start a
+    thread pool inside every MPI rank."""
+    potential = 0.0
+    total = 0.0
+    for i in range(n_owned):
+        m = mass[i]
+        potential -= m * (pos[i, 0] * gravity[0] + pos[i, 1] * gravity[1] + pos[i, 2] * gravity[2])
+        total += m
+    return potential, total

@@ -30,7 +30,7 @@ from .contact.kernel import pair_forces
 from .contact.model import ContactModel
 from .forces import accumulate_forces, wall_forces
 from .generate import build_particles
-from .integrate import kick, kick_drift, kinetic_energy_stats
+from .integrate import gravity_potential, kick, kick_drift, kinetic_energy_stats
 from .materials import material_index
 from .neighbor import (build_adjacency, build_pair_list, count_history_per_particle,
                        restore_history, store_history)
@@ -463,8 +463,8 @@ class Simulation:
         kmax, krow, ktot = kinetic_energy_stats(n, loc["velocity"], loc["mass"],
                                                 self._omega, self._inertia, self.rotation)
         kid = int(loc["gid"][krow]) if krow >= 0 else -1
-        potential = float(-(loc["mass"][:n] @ (loc["position"][:n] @ self.gravity))) if n else 0.0
-        supply = float(loc["mass"][:n].sum()) * self._gravity_drop if n else 0.0
+        potential, total_mass = gravity_potential(n, loc["position"], loc["mass"], self.gravity)
+        supply = total_mass * self._gravity_drop
         sums = self.comm.allreduce_array(
             np.array([float(n), float(self.last_contacts), float(self.last_wall_contacts),
                       ktot, float(self.removed), potential, supply, self.removed_energy]), "sum")

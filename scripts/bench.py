@@ -913,10 +913,6 @@ def driver_vs(args) -> int:
         if not bed_path(n).exists():
             raise SystemExit(f"{bed_path(n)} missing: pour it first (--settle-only)")
     args.dt_vs = float(args.dt.split(",")[0])
-    # per core: no helper threads in any code (pdem's NumPy BLAS would otherwise spin a second
-    # thread in the diagnostics' matrix-vector products; LAMMPS gets OMP_NUM_THREADS=1 too)
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
-        os.environ[var] = "1"
     # reference overlap for the LAMMPS dashpot match: the median pair overlap of the settled bed
     args.delta_ref = {n: bed_contacts(np.load(bed_path(n))["position"], RADIUS, *BEDS[n])["median_overlap"]
                       for n in sizes}
@@ -1402,6 +1398,11 @@ def main(argv=None) -> int:
     p.add_argument("--worker", choices=("settle", "time", "probe"), help=argparse.SUPPRESS)
     p.add_argument("--size", type=int, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    # per core: no helper threads in any code or worker (inherited by the launched workers and
+    # by LIGGGHTS/LAMMPS; set here, the driver's own NumPy has already started its pool, but it
+    # does no linear algebra)
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+        os.environ[var] = "1"
     if args.worker == "settle":
         return worker_settle(args)
     if args.worker and args.layout not in ("sorted", "id"):
