@@ -5,7 +5,8 @@ q: for a ``plane`` the signed distance d = (x - p) . n_w (one-sided: a particle 
 pushed back to the particle side), for a ``rectangle`` the Euclidean distance to the nearest point
 of the plate (faces, edges and corners; both faces are active). The contact normal points from q
 to the particle centre and the overlap is R - d. The contact force is the same law as between
-particles with R* = R_i and M* = m_i (``pdem.contact.kernel.contact_force``).
+particles with R* = R_i and M* = m_i (``pdem.contact.kernel.contact_law``, evaluated in blocks by
+``pdem.forces.wall_forces`` for the walls listed by ``build_wall_list``).
 """
 from __future__ import annotations
 
