@@ -12,7 +12,7 @@ from .contact.kernel import (BLOCK, COEFFICIENT_COLUMNS, NORMAL_HERTZ, ROLLING_N
                              TANGENTIAL_NONE, WB_E, WB_FN, WB_FX, WB_FY, WB_FZ, WB_KN, WB_M,
                              WB_NX, WB_NY, WB_NZ, WB_OSX, WB_OSY, WB_OSZ, WB_OV, WB_R, WB_ROWS,
                              WB_SX, WB_SY, WB_SZ, WB_TX, WB_TY, WB_TZ, WB_VX, WB_VY, WB_VZ,
-                             given_normal_block, rolling_torque)
+                             all_equal, given_normal_block, rolling_torque)
 from .walls import G_MATERIAL, wall_separation
 
 
@@ -111,13 +111,7 @@ def wall_forces(n_owned, wall_start, wall_index, pos, vel, omega, radius, mass, 
     roll_col = 3 if tangential else 0
     n_walls = wall_geom.shape[0]
     # one (particle material, wall material) pair for every contact: no staged parameters
-    uniform = True
-    for i in range(n_owned):
-        if mat[i] != mat[0]:
-            uniform = False
-    for w in range(n_walls):
-        if wall_geom[w, G_MATERIAL] != wall_geom[0, G_MATERIAL]:
-            uniform = False
+    uniform = all_equal(mat, n_owned) and all_equal(wall_geom[:, G_MATERIAL], n_walls)
     coef = np.zeros(len(COEFFICIENT_COLUMNS))
     if uniform and n_owned > 0 and n_walls > 0:
         wm = int(wall_geom[0, G_MATERIAL])
@@ -128,7 +122,7 @@ def wall_forces(n_owned, wall_start, wall_index, pos, vel, omega, radius, mass, 
     rows = np.empty(BLOCK, np.int64)
     wall_contacts = 0
     max_ratio = 0.0
-    m = 0
+    m = np.int64(0)     # not `m = 0`: a Literal[int] start would compile the block kernel twice
     for i in range(n_owned + 1):
         if i < n_owned:
             r = radius[i]
@@ -183,7 +177,7 @@ def wall_forces(n_owned, wall_start, wall_index, pos, vel, omega, radius, mass, 
                     _store_wall_block(b, m, staged, rows, wall_index, n_walls, omega, radius,
                                       mass, mat, params, wall_geom, tangential, rolling,
                                       rolling_model, dt, wall_hist, roll_col, wall_force)
-                    m = 0
+                    m = np.int64(0)
         elif m > 0:
             given_normal_block(b, m, uniform, coef, hertz, tangential, dt)
             _store_wall_block(b, m, staged, rows, wall_index, n_walls, omega, radius, mass, mat,

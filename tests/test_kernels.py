@@ -319,3 +319,25 @@ def test_block_loops_compile_to_simd(name, rows):
     asm = "".join(fn.inspect_asm().values())
     assert len(re.findall(r"\bv?sqrtpd\b", asm)) >= 4, "contact law no longer vectorised (sqrt)"
     assert len(re.findall(r"\bv?divpd\b", asm)) >= 1, "contact law no longer vectorised (div)"
+
+
+def test_block_kernels_are_compiled_once_per_run(tmp_path):
+    """Flags that start as constants are typed Literal[...] by Numba, and passing one on made the
+    block kernels compile once per literal combination (four times each, 10 s of a cold start).
+    A fresh process with an empty disk cache (code loaded from the cache does not list its
+    callees' versions) runs a scene with walls and reports how many versions it compiled."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("from pdem.scene import load_scene\n"
+            "from pdem.simulation import Simulation\n"
+            "import pdem.contact.kernel as k\n"
+            "sim = Simulation(load_scene('sphere-on-plane'))\n"
+            "for _ in range(3): sim.advance()\n"
+            "print(len(k._contact_block.signatures), len(k.given_normal_block.signatures))\n")
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba-cache"))
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600,
+                         env=env)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split()[-2:] == ["1", "1"], out.stdout

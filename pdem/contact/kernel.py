@@ -267,6 +267,21 @@ COEFFICIENT_COLUMNS = (P_E_EFF, P_G_EFF, P_ZETA_N, P_ZETA_T, P_MU, P_K_LIN, P_K_
                         P_KT_KN_ROOT)
 
 
+@njit(cache=True)
+def all_equal(values, n):
+    """True when values[:n] are all equal (or n == 0).
+
+    A function, so that the flag is a plain bool: a flag set from a constant (``flag = True``,
+    later maybe False) is typed ``Literal[bool]`` at first, and passing it on to another kernel
+    made Numba compile that kernel once per literal as well (the block kernels four times: a
+    cold start of a small scene took 26 s, 16-17 s without).
+    """
+    for i in range(1, n):
+        if values[i] != values[0]:
+            return False
+    return True
+
+
 @njit(cache=True, inline="always", error_model="numpy")
 def _contact_block_loop(b, m, uniform, coef, hertz, tangential, dt):
     for k in range(m):
@@ -454,11 +469,7 @@ def pair_forces(pair_lo, pair_hi, pos, vel, omega, radius, mass, mat, params, no
     n_hist = hist.shape[1]
     roll_col = 3 if tangential else 0
     # one material pair for every contact (the usual case): its parameters need no staging
-    uniform = True
-    for i in range(mat.shape[0]):
-        if mat[i] != mat[0]:
-            uniform = False
-            break
+    uniform = all_equal(mat, mat.shape[0])
     coef = np.zeros(len(COEFFICIENT_COLUMNS))
     if uniform and mat.shape[0] > 0:
         for c in range(len(COEFFICIENT_COLUMNS)):
