@@ -10,7 +10,6 @@ provide the same interface.
 
 from __future__ import annotations
 
-import atexit
 import weakref
 
 import numpy as np
@@ -60,6 +59,12 @@ class SlabNeighbourhood:
         return out
 
 
+def _close_exchanges(exchanges: list) -> None:
+    for exchange in exchanges:
+        exchange.close()
+    exchanges.clear()
+
+
 class _GhostPlan:
     """Remembered ghost send/receive plan plus preallocated refresh buffers."""
 
@@ -80,6 +85,12 @@ class _GhostPlan:
         self.recv_bufs = {p: np.empty(schema.nbytes(recv_counts[p], header=False), np.uint8) for p in self.peers}
         self._cache = {}
         self._bound = {}
+        # prepared exchanges hold MPI persistent requests, which must be freed while MPI is up:
+        # when the plan is replaced (close()), when it is garbage-collected with its
+        # decomposition, or at interpreter exit, whichever comes first (weakref.finalize runs
+        # at exit before mpi4py finalizes MPI, which happens after the atexit handlers)
+        self._exchanges = []
+        weakref.finalize(self, _close_exchanges, self._exchanges)
 
     def bind(self, comm, fields: tuple[str, ...], arrays: dict, out: dict):
         """(packs, exchange, unpacks) for refreshing ``fields`` from ``arrays`` into ``out``,
@@ -97,6 +108,7 @@ class _GhostPlan:
                 return hit[0], hit[1], hit[2]
             if hit[1] is not None:
                 hit[1].close()
+                self._exchanges.remove(hit[1])
         sub, sends, recvs, sviews, rviews = self.for_fields(fields)
         sub.check(arrays, self.n_owned)
         for s in sub.specs:
@@ -114,15 +126,15 @@ class _GhostPlan:
             if m:
                 unpacks += [(view, out[s.name][off: off + m]) for s, view in zip(sub.specs, rviews[p])]
         exchange = comm.persistent_exchange(sends, recvs, tag=_TAG_GHOST_REFRESH) if self.peers else None
+        if exchange is not None:
+            self._exchanges.append(exchange)
         self._bound[fields] = (packs, exchange, unpacks,
                                [(f, arrays[f], out[f]) for f in fields])
         return packs, exchange, unpacks
 
     def close(self) -> None:
         """Free the prepared exchanges (the plan is being replaced)."""
-        for packs, exchange, *_ in self._bound.values():
-            if exchange is not None:
-                exchange.close()
+        _close_exchanges(self._exchanges)
         self._bound.clear()
 
     def for_fields(self, fields: tuple[str, ...]):
@@ -158,10 +170,6 @@ class SlabDecomposition:
 
     def __init__(self, comm, layout: SlabLayout, ghost_width: float, rebalance_bins: int = 4096):
         self.comm = comm
-        # the ghost refresh holds MPI persistent requests: free them before MPI finalizes
-        # (atexit runs handlers last-in first-out, and mpi4py registered its own at import)
-        ref = weakref.ref(self)
-        atexit.register(lambda: ref() is not None and ref().close())
         self.rank = int(comm.rank)
         self.size = int(comm.size)
         self.ghost_width = float(ghost_width)

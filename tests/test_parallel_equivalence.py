@@ -64,6 +64,9 @@ def test_cli_two_ranks_writes_the_same_frames_as_serial(tmp_path):
     assert par.returncode == 0, par.stdout + par.stderr
     assert "on 2 rank(s)" in par.stdout
     assert par.stdout.count("done:") == 1, "only rank 0 prints"
+    # the ghost refresh's persistent MPI requests are freed before MPI finalizes (MPICH warns
+    # about each one left, which a user would see at the end of every parallel run)
+    assert "persistent request" not in par.stdout + par.stderr
     with h5py.File(tmp_path / "s" / "particles.h5", "r") as a, \
             h5py.File(tmp_path / "p" / "particles.h5", "r") as b:
         assert sorted(a["frames"]) == sorted(b["frames"])
