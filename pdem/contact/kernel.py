@@ -387,6 +387,9 @@ def _contact_block(b, m, uniform, coef, hertz, tangential, dt):
 @njit(cache=True, inline="always", error_model="numpy")
 def _given_normal_block_loop(b, m, uniform, coef, hertz, tangential, dt):
     for k in range(m):
+        # the same selection as in _contact_block_loop, written out: an inline helper returning
+        # the eight values as a tuple stopped LLVM from vectorising either loop (1.5x slower;
+        # tests/test_kernels.py::test_block_loops_compile_to_simd)
         if uniform:
             E = coef[0]
             G = coef[1]
