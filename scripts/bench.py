@@ -45,7 +45,9 @@ processes took the cores. ``--probe S`` runs each bed S simulated seconds per dt
 (energy monitor on) and reports the largest particle kinetic energy: a stability check of dt.
 
 ``--vs liggghts[,lammps]`` times LIGGGHTS and/or LAMMPS (Debian packages ``liggghts``, ``lammps``;
-binaries ``liggghts``, ``lmp``) on the same bed instead: the bed is written as a LAMMPS data file
+binaries ``liggghts``, ``lmp``; when one is missing the script asks whether to install it with
+apt-get if it runs in a terminal, installs it without asking under ``--install``, and otherwise
+stops with the command to run) on the same bed instead: the bed is written as a LAMMPS data file
 (``bench-cache/vs/bed_<N>.data``, rows in pdem's sorted order) with an input script per code
 (same box, walls, materials, dt, skin, warm-up and windows; LAMMPS' gran/hertz/history
 coefficients from ``lammps_hertz_coefficients``), launches alternate pdem, LIGGGHTS, LAMMPS,
@@ -726,6 +728,28 @@ def package_version(pkg: str) -> str:
         return "?"
 
 
+def ensure_codes(codes, install: bool, ask=None, which=shutil.which, run=subprocess.run) -> list[str]:
+    """The codes whose binary is missing after an optional install; [] when all are there.
+
+    Missing binaries are installed from Debian's packages (``apt-get install -y``, through
+    ``sudo -n`` when not root) if ``install`` is set, or if ``ask`` (a prompt function, given
+    when stdin is a terminal) gets "y"; otherwise nothing is installed and the caller says how.
+    """
+    missing = [c for c in codes if which(VS_BINARIES[c]) is None]
+    if not missing:
+        return []
+    packages = [VS_PACKAGES[c] for c in missing]
+    if not install and ask is not None:
+        install = ask(f"{', '.join(VS_BINARIES[c] for c in missing)} not found; install the Debian "
+                      f"package(s) {' '.join(packages)} with apt-get? [y/N] ").strip().lower() == "y"
+    if install:
+        sudo = [] if os.geteuid() == 0 else ["sudo", "-n"]
+        env = dict(os.environ, DEBIAN_FRONTEND="noninteractive")
+        run(sudo + ["apt-get", "update", "-q"], env=env)
+        run(sudo + ["apt-get", "install", "-y", "-q"] + packages, env=env)
+    return [c for c in missing if which(VS_BINARIES[c]) is None]
+
+
 def vs_run(code: str, n: int, ranks: int, args, tag: str) -> dict:
     """One launch of LIGGGHTS or LAMMPS on bed n: warm-up, args.repeats windows of steps, then
     the final state dumped. Returns windows, thermo rows (KE, rotational KE, contacts from the
@@ -913,6 +937,12 @@ def driver_vs(args) -> int:
         if not bed_path(n).exists():
             raise SystemExit(f"{bed_path(n)} missing: pour it first (--settle-only)")
     args.dt_vs = float(args.dt.split(",")[0])
+    ask = input if sys.stdin.isatty() else None
+    still = ensure_codes(codes, args.install, ask)
+    if still:
+        raise SystemExit("--vs: " + ", ".join(VS_BINARIES[c] for c in still) + " not found; install "
+                         "with `apt-get install -y " + " ".join(VS_PACKAGES[c] for c in still)
+                         + "` (Debian/Ubuntu) or rerun with --install")
     # reference overlap for the LAMMPS dashpot match: the median pair overlap of the settled bed
     args.delta_ref = {n: bed_contacts(np.load(bed_path(n))["position"], RADIUS, *BEDS[n])["median_overlap"]
                       for n in sizes}
@@ -1393,6 +1423,9 @@ def main(argv=None) -> int:
                    help="comma list of liggghts, lammps: time pdem and these codes on the same bed, "
                         "interleaved per --rounds (>= 3 advised), per --ranks, and compare KE and "
                         "contacts (Debian packages liggghts / lammps; see BENCHMARKS.md)")
+    p.add_argument("--install", action="store_true",
+                   help="--vs: install missing LIGGGHTS/LAMMPS from Debian's packages (apt-get) "
+                        "without asking")
     p.add_argument("--contact-tol", type=float, default=0.03,
                    help="--vs: pair contacts must agree with pdem's within this fraction")
     p.add_argument("--ke-factor", type=float, default=10.0,

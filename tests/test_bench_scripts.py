@@ -127,3 +127,28 @@ def test_inputs_name_the_model():
     assert "pair_style gran/hertz/history" in lm and "atom_style sphere" in lm
     assert "zplane 0.0 NULL" in lm and "xplane 0.0 0.2" in lm and "yplane 0.0 0.03" in lm
     assert co["pp"]["kn"] > co["pw"]["kn"] > 0
+
+
+def test_missing_codes_are_installed_only_when_agreed():
+    """--vs with LIGGGHTS/LAMMPS missing: nothing is installed unless --install or a "y" at the
+    prompt; what is still missing is returned so that the script can say how to install it."""
+    installed = set()
+    calls = []
+
+    def which(name):
+        return f"/usr/bin/{name}" if name in installed else None
+
+    def run(cmd, env=None):
+        calls.append(cmd)
+        if "install" in cmd:
+            installed.update({"liggghts": "liggghts", "lammps": "lmp"}[p] for p in cmd
+                             if p in ("liggghts", "lammps"))
+
+    codes = ["liggghts", "lammps"]
+    assert bench.ensure_codes(codes, False, None, which, run) == codes and calls == []
+    assert bench.ensure_codes(codes, False, lambda q: "n", which, run) == codes and calls == []
+    assert bench.ensure_codes(codes, False, lambda q: "y", which, run) == []
+    assert any("apt-get" in c and "install" in c and "liggghts" in c and "lammps" in c
+               for c in calls)
+    calls.clear()
+    assert bench.ensure_codes(codes, True, None, which, run) == [] and calls == []  # present now

@@ -57,14 +57,6 @@ ROLLING_EPSD = 2
 
 
 @njit(cache=True, inline="always")
-def normal_stiffness(overlap, R_eff, M_eff, params, mi, mj, normal_model):
-    """Kn [N/m]: hertz 4/3 E* sqrt(R* delta) (secant), linear k_lin + k_lin_per_mass M*."""
-    if normal_model == NORMAL_HERTZ:
-        return 4.0 / 3.0 * params[mi, mj, P_E_EFF] * math.sqrt(R_eff * overlap)
-    return params[mi, mj, P_K_LIN] + params[mi, mj, P_K_LIN_PER_MASS] * M_eff
-
-
-@njit(cache=True, inline="always")
 def rotate_into_tangent_plane(sx, sy, sz, nx, ny, nz):
     """Project a stored spring vector onto the plane normal to n and restore its length (the
     contact frame turned since the last step). Returns (sx, sy, sz, |s_before|^2)."""
@@ -152,12 +144,15 @@ def contact_law(nx, ny, nz, overlap, vx, vy, vz, R_eff, M_eff, E_eff, G_eff, zet
     Written without data-dependent control flow other than simple selects, so that the block
     loop of ``pair_forces`` vectorises (SIMD lanes compute the same IEEE operations as the
     scalar code: results do not depend on a contact's position in a block, which keeps serial
-    and parallel runs bit-identical). Walls and tests call it through ``contact_force``.
+    and parallel runs bit-identical). Walls run it through ``given_normal_block``; tests call it
+    one contact at a time through ``contact_force``.
 
     Square roots and divisions are what this law waits on, so they are shared where the algebra
     allows: Nt = 2 zeta_t sqrt(Kt M*) = 2 zeta_t sqrt(Kn M*) sqrt(Kt/Kn) with the constant
     Kt/Kn = 6 G*/E* for hertz + mindlin; the spring's two rescalings (rotation, loading) take
-    one sqrt of a product; the Coulomb cap one division. 5 sqrt and 2 divisions per contact.
+    one sqrt of a product; the Coulomb cap one division. The law itself takes 4 sqrt and 2
+    divisions; with the distance, the shared 1/d, R*, M* division and the overlap ratio of the
+    block loop a contact costs 5 sqrt and 4 divisions (the scalar kernel before: 7 and 10).
     """
     vn = vx * nx + vy * ny + vz * nz
     sqrt_ro = math.sqrt(R_eff * overlap)
