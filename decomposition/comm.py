@@ -89,6 +89,7 @@ class SelfComm:
     def allreduce_into(self, send: np.ndarray, recv: np.ndarray, op: str = "sum") -> None:
         """Elementwise reduction of float64 ``send`` into the preallocated ``recv`` (same shape,
         C-contiguous): the allocation-free form for a reduction made every step."""
+        _check_op(op)
         recv[...] = send
 
     def allgather(self, obj) -> list:
@@ -240,7 +241,7 @@ class MpiComm:
     def allreduce_into(self, send: np.ndarray, recv: np.ndarray, op: str = "sum") -> None:
         """Elementwise reduction of float64 ``send`` into the preallocated ``recv`` (same shape,
         C-contiguous): the allocation-free form for a reduction made every step."""
-        self.comm.Allreduce(send, recv, op=self._mpi_ops[op])
+        self.comm.Allreduce(send, recv, op=self._mpi_ops[_check_op(op)])
 
     def allgather(self, obj) -> list:
         """Gather one object from every rank onto every rank (list indexed by rank)."""

@@ -12,7 +12,8 @@ from .contact.kernel import (BLOCK, COEFFICIENT_COLUMNS, NORMAL_HERTZ, ROLLING_N
                              TANGENTIAL_NONE, WB_E, WB_FN, WB_FX, WB_FY, WB_FZ, WB_KN, WB_M,
                              WB_NX, WB_NY, WB_NZ, WB_OSX, WB_OSY, WB_OSZ, WB_OV, WB_R, WB_ROWS,
                              WB_SX, WB_SY, WB_SZ, WB_TX, WB_TY, WB_TZ, WB_VX, WB_VY, WB_VZ,
-                             all_equal, given_normal_block, rolling_torque)
+                             all_equal, fill_coefficient_rows, given_normal_block,
+                             rolling_torque)
 from .walls import G_MATERIAL, wall_separation
 
 
@@ -110,87 +111,81 @@ def wall_forces(n_owned, wall_start, wall_index, pos, vel, omega, radius, mass, 
     n_hist = wall_hist.shape[1]
     roll_col = 3 if tangential else 0
     n_walls = wall_geom.shape[0]
-    # one (particle material, wall material) pair for every contact: no staged parameters
+    b = np.zeros(WB_ROWS * BLOCK)      # zero spring rows stay so without tangential forces
+    # one (particle material, wall material) pair for every contact: parameter rows filled once
     uniform = all_equal(mat, n_owned) and all_equal(wall_geom[:, G_MATERIAL], n_walls)
-    coef = np.zeros(len(COEFFICIENT_COLUMNS))
     if uniform and n_owned > 0 and n_walls > 0:
-        wm = int(wall_geom[0, G_MATERIAL])
-        for c in range(len(COEFFICIENT_COLUMNS)):
-            coef[c] = params[mat[0], wm, COEFFICIENT_COLUMNS[c]]
-    b = np.empty(WB_ROWS * BLOCK)
+        fill_coefficient_rows(b, WB_E, params, mat[0], int(wall_geom[0, G_MATERIAL]))
     staged = np.empty(BLOCK, np.int64)
     rows = np.empty(BLOCK, np.int64)
     wall_contacts = 0
     max_ratio = 0.0
-    m = np.int64(0)     # not `m = 0`: a Literal[int] start would compile the block kernel twice
-    for i in range(n_owned + 1):
-        if i < n_owned:
-            r = radius[i]
-            for kw in range(wall_start[i], wall_start[i + 1]):
-                w = wall_index[kw]
-                d, nx, ny, nz = wall_separation(pos[i, 0], pos[i, 1], pos[i, 2], wall_geom, w)
-                h = i * n_walls + w
-                if d >= r:
-                    for c in range(6):
-                        wall_force[kw, c] = 0.0
-                    for c in range(n_hist):
-                        wall_hist[h, c] = 0.0
-                    continue
-                overlap = r - d
-                vx = vel[i, 0]
-                vy = vel[i, 1]
-                vz = vel[i, 2]
-                if tangential:
-                    wx = r * omega[i, 0]
-                    wy = r * omega[i, 1]
-                    wz = r * omega[i, 2]
-                    vx -= wy * nz - wz * ny
-                    vy -= wz * nx - wx * nz
-                    vz -= wx * ny - wy * nx
-                    b[WB_SX * BLOCK + m] = wall_hist[h, 0]
-                    b[WB_SY * BLOCK + m] = wall_hist[h, 1]
-                    b[WB_SZ * BLOCK + m] = wall_hist[h, 2]
-                else:
-                    b[WB_SX * BLOCK + m] = 0.0
-                    b[WB_SY * BLOCK + m] = 0.0
-                    b[WB_SZ * BLOCK + m] = 0.0
-                b[WB_NX * BLOCK + m] = nx
-                b[WB_NY * BLOCK + m] = ny
-                b[WB_NZ * BLOCK + m] = nz
-                b[WB_OV * BLOCK + m] = overlap
-                b[WB_R * BLOCK + m] = r
-                b[WB_M * BLOCK + m] = mass[i]
-                b[WB_VX * BLOCK + m] = vx
-                b[WB_VY * BLOCK + m] = vy
-                b[WB_VZ * BLOCK + m] = vz
-                if not uniform:
-                    wm = int(wall_geom[w, G_MATERIAL])
-                    for c in range(len(COEFFICIENT_COLUMNS)):
-                        b[(WB_E + c) * BLOCK + m] = params[mat[i], wm, COEFFICIENT_COLUMNS[c]]
-                staged[m] = kw
-                rows[m] = i
-                wall_contacts += 1
-                max_ratio = max(max_ratio, overlap / r)
-                m += 1
-                if m == BLOCK:
-                    given_normal_block(b, m, uniform, coef, hertz, tangential, dt)
-                    _store_wall_block(b, m, staged, rows, wall_index, n_walls, omega, radius,
-                                      mass, mat, params, wall_geom, tangential, rolling,
-                                      rolling_model, dt, wall_hist, roll_col, wall_force)
-                    m = np.int64(0)
-        elif m > 0:
-            given_normal_block(b, m, uniform, coef, hertz, tangential, dt)
-            _store_wall_block(b, m, staged, rows, wall_index, n_walls, omega, radius, mass, mat,
-                              params, wall_geom, tangential, rolling, rolling_model, dt,
-                              wall_hist, roll_col, wall_force)
+    # not `m = 0`: Numba types a counter that starts as a constant Literal[int] at first, and
+    # passing it on compiled the block kernel once more for the literal
+    m = np.int64(0)
+    for i in range(n_owned):
+        r = radius[i]
+        for kw in range(wall_start[i], wall_start[i + 1]):
+            w = wall_index[kw]
+            d, nx, ny, nz = wall_separation(pos[i, 0], pos[i, 1], pos[i, 2], wall_geom, w)
+            h = i * n_walls + w
+            if d >= r:
+                for c in range(6):
+                    wall_force[kw, c] = 0.0
+                for c in range(n_hist):
+                    wall_hist[h, c] = 0.0
+                continue
+            overlap = r - d
+            vx = vel[i, 0]
+            vy = vel[i, 1]
+            vz = vel[i, 2]
+            if tangential:
+                wx = r * omega[i, 0]
+                wy = r * omega[i, 1]
+                wz = r * omega[i, 2]
+                vx -= wy * nz - wz * ny
+                vy -= wz * nx - wx * nz
+                vz -= wx * ny - wy * nx
+                b[WB_SX * BLOCK + m] = wall_hist[h, 0]
+                b[WB_SY * BLOCK + m] = wall_hist[h, 1]
+                b[WB_SZ * BLOCK + m] = wall_hist[h, 2]
+            b[WB_NX * BLOCK + m] = nx
+            b[WB_NY * BLOCK + m] = ny
+            b[WB_NZ * BLOCK + m] = nz
+            b[WB_OV * BLOCK + m] = overlap
+            b[WB_R * BLOCK + m] = r
+            b[WB_M * BLOCK + m] = mass[i]
+            b[WB_VX * BLOCK + m] = vx
+            b[WB_VY * BLOCK + m] = vy
+            b[WB_VZ * BLOCK + m] = vz
+            if not uniform:
+                wm = int(wall_geom[w, G_MATERIAL])
+                for c in range(len(COEFFICIENT_COLUMNS)):
+                    b[(WB_E + c) * BLOCK + m] = params[mat[i], wm, COEFFICIENT_COLUMNS[c]]
+            staged[m] = kw
+            rows[m] = i
+            wall_contacts += 1
+            max_ratio = max(max_ratio, overlap / r)
+            m += 1
+            if m == BLOCK:
+                _evaluate_wall_block(b, m, staged, rows, wall_index, n_walls, omega, radius,
+                                     mass, mat, params, wall_geom, hertz, tangential, rolling,
+                                     rolling_model, dt, wall_hist, roll_col, wall_force)
+                m = np.int64(0)
+    if m > 0:
+        _evaluate_wall_block(b, m, staged, rows, wall_index, n_walls, omega, radius, mass, mat,
+                             params, wall_geom, hertz, tangential, rolling, rolling_model, dt,
+                             wall_hist, roll_col, wall_force)
     return wall_contacts, max_ratio
 
 
 @njit(cache=True, inline="always")
-def _store_wall_block(b, m, staged, rows, wall_index, n_walls, omega, radius, mass, mat, params,
-                      wall_geom, tangential, rolling, rolling_model, dt, wall_hist, roll_col,
-                      wall_force):
-    """Write a evaluated wall block back: forces, -R_i n x Ft (+ rolling torque), springs."""
+def _evaluate_wall_block(b, m, staged, rows, wall_index, n_walls, omega, radius, mass, mat,
+                         params, wall_geom, hertz, tangential, rolling, rolling_model, dt,
+                         wall_hist, roll_col, wall_force):
+    """Run the block law over the m staged wall contacts and write them back: forces,
+    -R_i n x Ft (+ rolling torque), springs."""
+    given_normal_block(b, m, hertz, tangential, dt)
     for k in range(m):
         kw = staged[k]
         i = rows[k]

@@ -391,8 +391,7 @@ class Simulation:
                                       self.params, self.model.normal_id, self.model.tangential_id,
                                       self.model.rolling_id, self.dt, self.pair_hist,
                                       self.pair_force, self.pair_torque, self.pair_roll,
-                                      self.pair_touch, self.pair_scratch, self.n_owned,
-                                      loc["gid"])
+                                      self.pair_touch, self.pair_scratch, self.n_owned)
         t1 = time.perf_counter()
         wall_contacts, wratio = wall_forces(
             self.n_owned, self.wall_start, self.wall_index, loc["position"], loc["velocity"],

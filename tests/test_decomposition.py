@@ -241,6 +241,8 @@ def test_selfcomm_semantics():
     out = np.zeros(2)
     c.allreduce_into(np.array([1.5, -2.0]), out, "max")
     assert out.tolist() == [1.5, -2.0]
+    with pytest.raises(ValueError, match="unknown reduction op"):
+        c.allreduce_into(np.array([1.5, -2.0]), out, "prod")
     buf, counts = c.alltoallv(np.arange(5, dtype=np.uint8), [5])
     assert buf.tolist() == [0, 1, 2, 3, 4] and counts.tolist() == [5]
     assert isinstance(dc.world_comm(), SelfComm) or dc.world_comm().size > 1

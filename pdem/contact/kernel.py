@@ -264,21 +264,25 @@ COEFFICIENT_COLUMNS = (P_E_EFF, P_G_EFF, P_ZETA_N, P_ZETA_T, P_MU, P_K_LIN, P_K_
 
 @njit(cache=True)
 def all_equal(values, n):
-    """True when values[:n] are all equal (or n == 0).
-
-    A function, so that the flag is a plain bool: a flag set from a constant (``flag = True``,
-    later maybe False) is typed ``Literal[bool]`` at first, and passing it on to another kernel
-    made Numba compile that kernel once per literal as well (the block kernels four times: a
-    cold start of a small scene took 26 s, 16-17 s without).
-    """
+    """True when values[:n] are all equal (or n == 0)."""
     for i in range(1, n):
         if values[i] != values[0]:
             return False
     return True
 
 
+@njit(cache=True)
+def fill_coefficient_rows(b, first_row, params, mi, mj):
+    """Fill the block rows first_row, first_row + 1, ... (COEFFICIENT_COLUMNS order) with the
+    parameters of material pair (mi, mj) for every contact slot of the block."""
+    for r in range(len(COEFFICIENT_COLUMNS)):
+        v = params[mi, mj, COEFFICIENT_COLUMNS[r]]
+        for k in range(BLOCK):
+            b[(first_row + r) * BLOCK + k] = v
+
+
 @njit(cache=True, inline="always", error_model="numpy")
-def _contact_block_loop(b, m, uniform, coef, hertz, tangential, dt):
+def _contact_block_loop(b, m, hertz, tangential, dt):
     for k in range(m):
         dx = b[_DX * BLOCK + k]
         dy = b[_DY * BLOCK + k]
@@ -306,27 +310,11 @@ def _contact_block_loop(b, m, uniform, coef, hertz, tangential, dt):
         vx = b[_VX * BLOCK + k] - (wy * nz - wz * ny)
         vy = b[_VY * BLOCK + k] - (wz * nx - wx * nz)
         vz = b[_VZ * BLOCK + k] - (wx * ny - wy * nx)
-        if uniform:
-            E = coef[0]
-            G = coef[1]
-            zn = coef[2]
-            zt = coef[3]
-            mu = coef[4]
-            kl = coef[5]
-            klm = coef[6]
-            kr = coef[7]
-        else:
-            E = b[_E * BLOCK + k]
-            G = b[_G * BLOCK + k]
-            zn = b[_ZN * BLOCK + k]
-            zt = b[_ZT * BLOCK + k]
-            mu = b[_MU * BLOCK + k]
-            kl = b[_KL * BLOCK + k]
-            klm = b[_KLM * BLOCK + k]
-            kr = b[_KR * BLOCK + k]
         fx, fy, fz, tx, ty, tz, sx, sy, sz, fn, kn = contact_law(
-            nx, ny, nz, overlap, vx, vy, vz, R_eff, M_eff, E, G, zn, zt, mu, kl, klm, kr, hertz,
-            tangential, b[_SX * BLOCK + k], b[_SY * BLOCK + k], b[_SZ * BLOCK + k], dt)
+            nx, ny, nz, overlap, vx, vy, vz, R_eff, M_eff, b[_E * BLOCK + k], b[_G * BLOCK + k],
+            b[_ZN * BLOCK + k], b[_ZT * BLOCK + k], b[_MU * BLOCK + k], b[_KL * BLOCK + k],
+            b[_KLM * BLOCK + k], b[_KR * BLOCK + k], hertz, tangential, b[_SX * BLOCK + k],
+            b[_SY * BLOCK + k], b[_SZ * BLOCK + k], dt)
         b[_FX * BLOCK + k] = fx
         b[_FY * BLOCK + k] = fy
         b[_FZ * BLOCK + k] = fz
@@ -346,13 +334,15 @@ def _contact_block_loop(b, m, uniform, coef, hertz, tangential, dt):
 
 
 @njit(cache=True, error_model="numpy")
-def _contact_block(b, m, uniform, coef, hertz, tangential, dt):
+def _contact_block(b, m, hertz, tangential, dt):
     """Contact law (``contact_law``) for the m <= BLOCK contacts staged in the block buffer b.
 
     b (_N_ROWS * BLOCK,) float64: row r of contact k at b[r * BLOCK + k]; inputs are the
     centre offset lo - hi [m], radii [m], masses [kg], relative velocity [m/s], R_lo w_lo +
-    R_hi w_hi [m/s], spring [m] and (unless ``uniform``) the parameter columns; coef holds
-    the parameter columns (COEFFICIENT_COLUMNS) when every contact has the same materials.
+    R_hi w_hi [m/s], spring [m] and the parameter columns (COEFFICIENT_COLUMNS, rows _E on).
+    The caller fills rows that are the same for every contact once per call (the parameters
+    when all contacts have the same materials, zero spin and spring without tangential
+    forces), so the loop reads every input from the buffer and has no flags of its own.
     Outputs: force on lo [N], n x Ft [N], new spring [m], overlap / smaller radius, unit
     normal, Fn [N], R* [m], Kn [N/m].
     error_model="numpy": no Python division checks, whose branches would stop vectorisation
@@ -362,14 +352,14 @@ def _contact_block(b, m, uniform, coef, hertz, tangential, dt):
     """
     if hertz:
         if tangential:
-            _contact_block_loop(b, m, uniform, coef, True, True, dt)
+            _contact_block_loop(b, m, True, True, dt)
         else:
-            _contact_block_loop(b, m, uniform, coef, True, False, dt)
+            _contact_block_loop(b, m, True, False, dt)
     else:
         if tangential:
-            _contact_block_loop(b, m, uniform, coef, False, True, dt)
+            _contact_block_loop(b, m, False, True, dt)
         else:
-            _contact_block_loop(b, m, uniform, coef, False, False, dt)
+            _contact_block_loop(b, m, False, False, dt)
 
 
 # Block rows (WB_*) of contacts whose normal and overlap are known before the law runs (walls: the
@@ -380,34 +370,15 @@ def _contact_block(b, m, uniform, coef, hertz, tangential, dt):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _given_normal_block_loop(b, m, uniform, coef, hertz, tangential, dt):
+def _given_normal_block_loop(b, m, hertz, tangential, dt):
     for k in range(m):
-        # the same selection as in _contact_block_loop, written out: an inline helper returning
-        # the eight values as a tuple stopped LLVM from vectorising either loop (1.5x slower;
-        # tests/test_kernels.py::test_block_loops_compile_to_simd)
-        if uniform:
-            E = coef[0]
-            G = coef[1]
-            zn = coef[2]
-            zt = coef[3]
-            mu = coef[4]
-            kl = coef[5]
-            klm = coef[6]
-            kr = coef[7]
-        else:
-            E = b[WB_E * BLOCK + k]
-            G = b[WB_G * BLOCK + k]
-            zn = b[WB_ZN * BLOCK + k]
-            zt = b[WB_ZT * BLOCK + k]
-            mu = b[WB_MU * BLOCK + k]
-            kl = b[WB_KL * BLOCK + k]
-            klm = b[WB_KLM * BLOCK + k]
-            kr = b[WB_KR * BLOCK + k]
         fx, fy, fz, tx, ty, tz, sx, sy, sz, fn, kn = contact_law(
             b[WB_NX * BLOCK + k], b[WB_NY * BLOCK + k], b[WB_NZ * BLOCK + k], b[WB_OV * BLOCK + k],
             b[WB_VX * BLOCK + k], b[WB_VY * BLOCK + k], b[WB_VZ * BLOCK + k], b[WB_R * BLOCK + k],
-            b[WB_M * BLOCK + k], E, G, zn, zt, mu, kl, klm, kr, hertz, tangential,
-            b[WB_SX * BLOCK + k], b[WB_SY * BLOCK + k], b[WB_SZ * BLOCK + k], dt)
+            b[WB_M * BLOCK + k], b[WB_E * BLOCK + k], b[WB_G * BLOCK + k], b[WB_ZN * BLOCK + k],
+            b[WB_ZT * BLOCK + k], b[WB_MU * BLOCK + k], b[WB_KL * BLOCK + k],
+            b[WB_KLM * BLOCK + k], b[WB_KR * BLOCK + k], hertz, tangential, b[WB_SX * BLOCK + k],
+            b[WB_SY * BLOCK + k], b[WB_SZ * BLOCK + k], dt)
         b[WB_FX * BLOCK + k] = fx
         b[WB_FY * BLOCK + k] = fy
         b[WB_FZ * BLOCK + k] = fz
@@ -422,27 +393,27 @@ def _given_normal_block_loop(b, m, uniform, coef, hertz, tangential, dt):
 
 
 @njit(cache=True, error_model="numpy")
-def given_normal_block(b, m, uniform, coef, hertz, tangential, dt):
+def given_normal_block(b, m, hertz, tangential, dt):
     """``contact_law`` for m <= BLOCK contacts staged in b (WB_ROWS * BLOCK,) with their unit
-    normal, overlap [m], R* [m], M* [kg], relative contact velocity [m/s], spring [m] and
-    (unless ``uniform``; then ``coef``) the parameter columns COEFFICIENT_COLUMNS. Outputs:
+    normal, overlap [m], R* [m], M* [kg], relative contact velocity [m/s], spring [m] and the
+    parameter columns COEFFICIENT_COLUMNS (rows WB_E on; filled as for _contact_block). Outputs:
     force [N], n x Ft [N], new spring [m], Fn [N], Kn [N/m]. Vectorised like _contact_block."""
     if hertz:
         if tangential:
-            _given_normal_block_loop(b, m, uniform, coef, True, True, dt)
+            _given_normal_block_loop(b, m, True, True, dt)
         else:
-            _given_normal_block_loop(b, m, uniform, coef, True, False, dt)
+            _given_normal_block_loop(b, m, True, False, dt)
     else:
         if tangential:
-            _given_normal_block_loop(b, m, uniform, coef, False, True, dt)
+            _given_normal_block_loop(b, m, False, True, dt)
         else:
-            _given_normal_block_loop(b, m, uniform, coef, False, False, dt)
+            _given_normal_block_loop(b, m, False, False, dt)
 
 
 @njit(cache=True)
 def pair_forces(pair_lo, pair_hi, pos, vel, omega, radius, mass, mat, params, normal_model,
                 tangential_model, rolling_model, dt, hist, pair_force, pair_torque, pair_roll,
-                pair_touch, touching, n_owned, gid):
+                pair_touch, touching, n_owned):
     """Evaluate every listed pair once, in canonical orientation (lo = the lower particle id).
 
     pair_lo, pair_hi: (n_pairs,) uint32 local rows (unsigned: Numba then skips the
@@ -466,13 +437,11 @@ def pair_forces(pair_lo, pair_hi, pos, vel, omega, radius, mass, mat, params, no
     hertz = normal_model == NORMAL_HERTZ
     n_hist = hist.shape[1]
     roll_col = 3 if tangential else 0
-    # one material pair for every contact (the usual case): its parameters need no staging
+    b = np.zeros(_N_ROWS * BLOCK)      # zero spin and spring rows stay so without tangential
+    # one material pair for every contact (the usual case): its parameter rows are filled once
     uniform = all_equal(mat, mat.shape[0])
-    coef = np.zeros(len(COEFFICIENT_COLUMNS))
     if uniform and mat.shape[0] > 0:
-        for c in range(len(COEFFICIENT_COLUMNS)):
-            coef[c] = params[mat[0], mat[0], COEFFICIENT_COLUMNS[c]]
-    b = np.empty(_N_ROWS * BLOCK)
+        fill_coefficient_rows(b, _E, params, mat[0], mat[0])
     contacts = 0
     max_ratio = 0.0
     n_touch = 0
@@ -533,16 +502,12 @@ def pair_forces(pair_lo, pair_hi, pos, vel, omega, radius, mass, mat, params, no
                 b[_SX * BLOCK + k] = hist[p, 0]
                 b[_SY * BLOCK + k] = hist[p, 1]
                 b[_SZ * BLOCK + k] = hist[p, 2]
-            else:
-                # without tangential forces the contact points' spin does not enter
-                for r in (_WX, _WY, _WZ, _SX, _SY, _SZ):
-                    b[r * BLOCK + k] = 0.0
             if not uniform:
                 mi = mat[a]
                 mj = mat[c]
                 for r in range(len(COEFFICIENT_COLUMNS)):
                     b[(_E + r) * BLOCK + k] = params[mi, mj, COEFFICIENT_COLUMNS[r]]
-        _contact_block(b, m, uniform, coef, hertz, tangential, dt)
+        _contact_block(b, m, hertz, tangential, dt)
         for k in range(m):
             q = touching[first + k]
             pair_force[q, 0] = b[_FX * BLOCK + k]
