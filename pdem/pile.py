@@ -46,9 +46,11 @@ Failure modes
   ``2 * min_flank_columns`` columns, or no flank with at least ``min_points`` points in its
   15-85 % band): :class:`ValueError` with the numbers.
 * Precision: each flank is a line through a handful of points (a 35-degree flank 0.1 m high
-  gives about 8 fitted columns of 12 mm); on synthetic piles of that size the angle is within
-  about 1.7 degrees of the truth (standard error about 0.5 degrees), on piles 0.15 m high
-  within 0.6 degrees. ``angle_stderr_deg`` of each flank reports the fit's own uncertainty.
+  gives about 8 fitted columns of 12 mm). On the 18 synthetic piles of tests/test_pile.py
+  (20, 30 and 35 degrees, lattice and random packings, 3 seeds each) the largest flank error is
+  1.07 degrees at 0.1 m high and 0.90 degrees at 0.15 m high (the tests assert 1.25 and 1.0);
+  loose spheres on the surface raise it to 1.5. ``angle_stderr_deg`` of each flank reports the
+  fit's own uncertainty.
 * Column width: too narrow (below about one diameter) and some columns are empty or hold a
   particle that is not on the surface; too wide and a flank has few points. The default of two
   diameters resolves a 35-degree flank of height H with about ``H / (2 d tan 35)`` columns.

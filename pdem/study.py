@@ -34,8 +34,9 @@ with the time and the reason. Exit status: 0 when the report was written and no 
 for another reason, 1 otherwise.
 
 Cost: the full study runs 5 s of simulated time, i.e. 5e6 steps of 4000 particles for
-"initial" (about 1.5 h on 2 cores); ``--duration`` gives a shorter look (the sandpile's feed
-block reaches the floor only at t = 0.14 s, so durations below that show free fall only).
+"initial" (about 1.5 h on 2 cores); ``--duration`` gives a shorter look (the sandpile's inlet
+releases its first batch 0.22 m above the floor at 1 m/s downwards, so the first spheres land at
+about t = 0.13 s (:func:`first_landing_time`) and shorter durations show free fall only).
 """
 from __future__ import annotations
 
@@ -344,6 +345,39 @@ def _final_state_summary(h5_path: Path, frames: list) -> dict:
 # angle of repose
 # ------------------------------------------------------------------------------------------
 
+def first_landing_time(scene) -> Optional[float]:
+    """Earliest time [s] a sphere of an inlet or a generated block can touch the floor.
+
+    Free fall from rest height h (lowest centre of the insertion region above the floor, minus
+    the radius) with initial speed v0 towards the floor: h = v0 t + g t^2 / 2, so
+    t = (sqrt(v0^2 + 2 g h) - v0) / g, plus the inlet's start time. The floor is the plane wall
+    facing up (normal against gravity) with the highest point along the up axis. None without
+    gravity or without such a floor."""
+    g = np.asarray(scene.simulation.gravity, float)
+    g_mag = float(np.linalg.norm(g))
+    if g_mag == 0.0:
+        return None
+    down = g / g_mag
+    floors = [float(-np.dot(w.point, down)) for w in scene.walls
+              if w.kind == "plane" and float(np.dot(w.normal, down)) < -0.999]
+    if not floors:
+        return None
+    floor = max(floors)
+    sources = [(b.region_lo, b.region_hi, b.velocity, 0.0)
+               for b in scene.particles if b.region_lo is not None]
+    sources += [(i.region_lo, i.region_hi, i.velocity, i.start) for i in scene.inlets]
+    times = []
+    for lo, hi, velocity, start in sources:
+        corners = np.array([[a, b, c] for a in (lo[0], hi[0]) for b in (lo[1], hi[1])
+                            for c in (lo[2], hi[2])], float)
+        # centres lie at least one radius inside the region, so the lowest sphere bottom is at
+        # the region's lowest point
+        h = max(float(np.min(-corners @ down)) - floor, 0.0)
+        v0 = float(np.dot(velocity, down))
+        times.append(start + (math.sqrt(max(v0 * v0 + 2.0 * g_mag * h, 0.0)) - v0) / g_mag)
+    return min(times) if times else None
+
+
 def pile_geometry(scene) -> dict:
     """Long and up axes and the compartments along the long axis, from the scene's walls.
 
@@ -591,6 +625,7 @@ def run_study(out_dir: Path, duration: Optional[float] = None, ranks: int = 1, c
         "study_seconds": time.perf_counter() - t_start,
         "cases": [_jsonable(r) for r in results], "comparison": comparison, "files": files,
         "snapshots": snapshots,
+        "first_landing_time": first_landing_time(scene) if scene is not None else None,
     }
     ok = all(r["status"] in ("completed", "unstable") for r in results)
     record["ok"] = ok
@@ -745,11 +780,14 @@ def write_report(record: dict, results: list) -> str:
     dur = record["duration"]
     scene_dur = next((r.get("scene_duration") for r in results if r.get("scene_duration")), None)
     if dur is not None and scene_dur and dur < scene_dur:
+        landing = record.get("first_landing_time")
+        when = (f"the first spheres poured from the inlet land at about t = {landing:.2f} s"
+                if landing is not None else "the first spheres land some time after the start")
         L.append(f"**Short look**: {dur:g} s of simulated time per case instead of the paper's "
-                 f"{scene_dur:g} s. The feed block starts 0.10 m above the floor, so the first "
-                 "particles land at about t = 0.14 s: a run shorter than that shows free fall only "
-                 "(identical in all cases, no contacts, no pile), and the angle of repose below "
-                 "then describes the falling block, not a pile.\n")
+                 f"{scene_dur:g} s. The pile builds up while the inlet pours: {when}, so a run "
+                 "shorter than that shows free fall only (identical in all cases, no contacts, no "
+                 "pile), and a run that stops while the pour goes on measures a growing heap, not "
+                 "the settled pile's angle of repose.\n")
 
     L.append("## Setup\n")
     L.append("Reference: Gemeli, Casarin & Trentin (2023): 4000 alumina spheres (6 mm) settle in a "
@@ -862,8 +900,8 @@ def write_report(record: dict, results: list) -> str:
              "excluded). A flank missing (-) means the pile leans on a wall or the baffle on that "
              "side. +- is the standard error of the fitted slope. \"settled\": 95 % of the particles "
              f"slower than {SETTLED_SPEED} m/s and at least {SETTLED_COORDINATION:g} contacts per "
-             "particle (walls included); an unsettled state gives the shape of a moving heap (or a "
-             "falling block), not an angle of repose.\n")
+             "particle (walls included); an unsettled state gives the shape of a moving heap (or of "
+             "spheres still in flight from the inlet), not an angle of repose.\n")
     L.append("| case | t [s] | settled (95th pct speed, contacts) | compartment | left flank [deg] | right flank [deg] | "
              "mean [deg] | peak x, height [m] | note |")
     L.append("|---|---|---|---|---|---|---|---|---|")

@@ -60,6 +60,16 @@ CASES = [(a, kind, seed) for a in (20, 30, 35) for kind in ("lattice", "random")
 
 
 @pytest.mark.parametrize("angle,kind,seed", CASES)
+def test_a_pile_as_low_as_the_sandpiles_is_recovered_within_one_and_a_quarter_degrees(angle, kind, seed):
+    """0.1 m high, about the sandpile's left heap: fewer fitted columns, so a looser bound
+    (the largest flank error over these 18 piles is 1.07 degrees)."""
+    P, r = triangular_pile(angle, kind, seed, height=0.1)
+    m = angle_of_repose(P, r, long_axis=0, up_axis=2)
+    assert abs(m.left_angle_deg - angle) < 1.25, m.left_angle_deg
+    assert abs(m.right_angle_deg - angle) < 1.25, m.right_angle_deg
+
+
+@pytest.mark.parametrize("angle,kind,seed", CASES)
 def test_triangular_pile_angle_is_recovered_within_one_degree(angle, kind, seed):
     P, r = triangular_pile(angle, kind, seed)
     m = angle_of_repose(P, r, long_axis=0, up_axis=2)

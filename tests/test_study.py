@@ -12,6 +12,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from pdem.study import StudyCase, pile_geometry, run_study
@@ -157,3 +158,36 @@ def test_reproduce_paper_wrapper_help():
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert "--duration" in out.stdout and "--ranks" in out.stdout and "--out" in out.stdout
+
+
+def test_first_landing_time_matches_the_first_floor_contact():
+    """The report's "first spheres land at t" (free fall, h = v0 t + g t^2 / 2) against the step
+    at which the embedded pour scene's first wall contact appears in the simulation."""
+    from pdem.scene import load_scene
+    from pdem.simulation import Simulation
+    from pdem.study import first_landing_time
+
+    scene = load_scene("pour")
+    predicted = first_landing_time(scene)
+    inlet, floor_z = scene.inlets[0], 0.0
+    h = inlet.region_lo[2] - floor_z
+    v0 = -inlet.velocity[2]
+    g = 9.81
+    assert predicted == pytest.approx((((v0 * v0 + 2 * g * h) ** 0.5) - v0) / g, rel=1e-12)
+    # the bound is reached by a sphere at the region's bottom; the real first batch has its
+    # lowest sphere a little higher: predict its landing from where it was put, by the same law
+    sim = Simulation(scene)
+    while sim.n_owned == 0:
+        sim.advance()
+    n = sim.n_owned
+    lowest = int(np.argmin(sim.local["position"][:n, 2]))
+    r = sim.local["radius"][lowest]
+    h1 = sim.local["position"][lowest, 2] - r - floor_z
+    v1 = -sim.local["velocity"][lowest, 2]
+    t1 = sim.time + (((v1 * v1 + 2 * g * h1) ** 0.5) - v1) / g
+    assert predicted <= t1 < predicted + 0.01
+    while sim.last_wall_contacts == 0 and sim.time < 2 * predicted:
+        sim.advance()
+    assert sim.last_wall_contacts > 0
+    # contact is seen at the first step end past touching (and the half-kick offset of v1)
+    assert t1 - sim.dt <= sim.time <= t1 + 2 * sim.dt
