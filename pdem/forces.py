@@ -210,7 +210,8 @@ def _evaluate_wall_block(b, m, staged, rows, wall_index, n_walls, omega, radius,
             mx, my, mz = rolling_torque(b[WB_NX * BLOCK + k], b[WB_NY * BLOCK + k],
                                         b[WB_NZ * BLOCK + k], omega[i, 0], omega[i, 1],
                                         omega[i, 2], b[WB_FN * BLOCK + k], r,
-                                        1.4 * mass[i] * r * r, b[WB_KN * BLOCK + k], params,
+                                        1.4 * mass[i] * r * r, 0.4 * mass[i] * r * r,
+                                        b[WB_KN * BLOCK + k], params,
                                         mat[i], wm, rolling_model, dt, wall_hist, h, roll_col)
             tx += mx
             ty += my

@@ -55,6 +55,16 @@ ROLLING_NONE = 0
 ROLLING_CONSTANT_TORQUE = 1
 ROLLING_EPSD = 2
 
+# At-rest branch of the constant rolling torque (rolling_torque): the fraction of a contact's
+# relative rolling that one step of its torque may remove. Below the cap the torques act on the
+# spins w (all particles) as dw = -BETA_ROLL D^-1 L w per step, L the contact Laplacian weighted
+# by I_spin (walls on the diagonal only), D = diag(I). Its eigenvalues are real, >= 0 and, by
+# Gershgorin, <= 2 sum_k I_spin,k / I_i: 12 for a sphere touching 12 equal spheres (the kissing
+# number; I_spin = I / 2 each). BETA_ROLL = 1/12 therefore never reverses any mode of such a
+# packing (factor 1 - BETA_ROLL lambda in [0, 1]) and damps every mode as long as that sum stays
+# below 12 (e.g. 9 equal spheres and 3 walls give 7.5).
+BETA_ROLL = 1.0 / 12.0
+
 
 @njit(cache=True, inline="always")
 def rotate_into_tangent_plane(sx, sy, sz, nx, ny, nz):
@@ -76,15 +86,28 @@ def rotate_into_tangent_plane(sx, sy, sz, nx, ny, nz):
 
 
 @njit(cache=True, inline="always")
-def rolling_torque(nx, ny, nz, wx, wy, wz, fn, R_eff, I_eff, kn, params, mi, mj,
+def rolling_torque(nx, ny, nz, wx, wy, wz, fn, R_eff, I_eff, I_spin, kn, params, mi, mj,
                    rolling_model, dt, hist, h, col):
     """Rolling-resistance torque on body i [N m] for one contact.
 
-    w = omega_i - omega_j [rad/s]; only its part normal to n (rolling) is resisted, twisting is
-    not. The limiting torque is M_m = mu_r R* Fn (mu_r = rolling_friction, dimensionless).
+    w = omega_i - omega_j [rad/s]; only its part normal to n (rolling, w_r) is resisted,
+    twisting is not. The limiting torque is M_m = mu_r R* Fn (mu_r = rolling_friction,
+    dimensionless).
 
     constant_torque (Zhou, Wright, Yang, Xu & Yu 1999, Physica A 269:536, model A; Ai, Chen,
-    Rotter & Ooi 2011, Powder Technol. 206:269, model A): M = -M_m w_r/|w_r|.
+    Rotter & Ooi 2011, Powder Technol. 206:269, model A): M = -M_m w_r/|w_r| while rolling.
+    At rest the full M_m would reverse w_r within one step and the sign would flip every step
+    (Ai et al. 2011, sec. 2.1, name this defect of model A); under velocity Verlet the sphere
+    then creeps backwards at a constant speed for ever instead of stopping. So the magnitude
+    is min(M_m, BETA_ROLL I_spin |w_r| / dt), with 1/I_spin = 1/I_i + 1/I_j [kg m^2] the spin
+    inertias (2/5 m R^2, a wall's 1/I = 0): one step of that torque alone changes w_r by the
+    fraction BETA_ROLL (the kernel sees the half-step spin, which one full step of torque T
+    changes by T dt / I), so it never reverses w_r and brings a resting contact to rest
+    geometrically (w_r falls by 1 - BETA_ROLL per step). While |w_r| > M_m dt /
+    (BETA_ROLL I_spin) (0.01 rad/s for 3 mm spheres, mu_r = 0.05, dt = 2e-6 s) the torque is
+    model A's exactly. What this form does not give is static holding against a steady
+    driving torque (a sphere on a slope below atan(mu_r)): there it creeps with w_r = (driving
+    torque) dt / (BETA_ROLL I_spin) (use epsd, whose spring holds it).
     epsd (Ai et al. 2011, model C, elastic-plastic spring-dashpot): a rolling spring
     M_k += -k_r w_r dt with k_r = 2.25 Kn mu_r^2 R*^2, kept in the tangent plane (rotated each
     step like the tangential spring, hist[h, col:col+3]) and capped at M_m (full mobilisation);
@@ -99,9 +122,8 @@ def rolling_torque(nx, ny, nz, wx, wy, wz, fn, R_eff, I_eff, kn, params, mi, mj,
     limit = mu_r * R_eff * fn
     if rolling_model == ROLLING_CONSTANT_TORQUE:
         r2 = rx * rx + ry * ry + rz * rz
-        if r2 == 0.0 or limit == 0.0:
-            return 0.0, 0.0, 0.0
-        scale = -limit / math.sqrt(r2)
+        inv = 1.0 / math.sqrt(r2) if r2 > 0.0 else 0.0
+        scale = -min(limit * inv, BETA_ROLL * I_spin / dt)
         return scale * rx, scale * ry, scale * rz
     mx, my, mz, _ = rotate_into_tangent_plane(hist[h, col], hist[h, col + 1], hist[h, col + 2],
                                               nx, ny, nz)
@@ -527,11 +549,14 @@ def pair_forces(pair_lo, pair_hi, pos, vel, omega, radius, mass, mat, params, no
                 rb = radius[c]
                 Ia = 1.4 * mass[a] * ra * ra     # I + m R^2 of a sphere, about its contact point
                 Ib = 1.4 * mass[c] * rb * rb
+                Ja = 0.4 * mass[a] * ra * ra     # I, about its centre
+                Jb = 0.4 * mass[c] * rb * rb
                 mx, my, mz = rolling_torque(b[_NX * BLOCK + k], b[_NY * BLOCK + k],
                                             b[_NZ * BLOCK + k], omega[a, 0] - omega[c, 0],
                                             omega[a, 1] - omega[c, 1], omega[a, 2] - omega[c, 2],
                                             b[_FN * BLOCK + k], b[_REFF * BLOCK + k],
-                                            Ia * Ib / (Ia + Ib), b[_KN * BLOCK + k], params,
+                                            Ia * Ib / (Ia + Ib), Ja * Jb / (Ja + Jb),
+                                            b[_KN * BLOCK + k], params,
                                             mat[a], mat[c], rolling_model, dt, hist, q, roll_col)
                 pair_roll[q, 0] = mx
                 pair_roll[q, 1] = my
