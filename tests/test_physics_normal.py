@@ -313,6 +313,90 @@ def test_restitution_damping_is_exact(variant, geometry, e):
     assert measured[0] == pytest.approx(measured[1], rel=1e-3)
 
 
+# How fine a step the 0.5 % needs. The restitution error falls as 1 / (steps per contact) (the
+# damping force sees the half-step velocity of velocity Verlet, a first-order error), is the same
+# between two particles and against a wall at equal steps per contact (the collision is
+# dimensionless), and depends on where the contact starts within a step. Measured worst case
+# over four start phases (0, 1/4, 1/2, 3/4 of a step), in %, at steps per elastic contact N:
+#
+#     N       e = 0.05  0.1    0.3    0.5    0.7    0.9    0.98
+#     10      126       34     10.5   4.2    1.4    0.96   0.29
+#     20      26        16     4.8    2.0    0.75   0.29   0.09
+#     50      9.5       5.8    1.8    0.70   0.26   0.08   0.02
+#     100     4.6       2.8    0.85   0.33   0.11   0.03   0.01
+#     200     2.2       1.3    0.41   0.16   0.05   0.01   0.00
+#     400     1.1       0.64   0.20   0.07   0.02   0.00   0.00
+#
+# so 0.5 % holds for every e >= 0.05 from about 900 steps, for e >= 0.3 from 200, for e >= 0.7
+# from 50 and for e >= 0.9 from 20 (the tiers tested below).
+RESOLUTION_TIERS = [(1000, [0.05, 0.1]), (200, [0.3, 0.5]), (50, [0.7]), (20, [0.9, 0.98])]
+
+
+def _phased_restitution(geometry, e, steps, phase, *, mat="alumina", mat_b=None, v=1.0,
+                        t_contact=None):
+    """Restitution of a binary impact whose contact starts ``phase`` of a step late."""
+    imp = Impact(geometry, mat, 0.003, v, e=e, damping="restitution", mat_b=mat_b,
+                 steps_per_contact=steps, t_contact=t_contact)
+    pos = imp.sim.local["position"]
+    if geometry == "pair":
+        pos[row_of(imp.sim, 1), 0] += phase * v * imp.dt
+    else:
+        pos[0, 2] += phase * v * imp.dt
+    return imp.run(), imp
+
+
+@pytest.mark.parametrize("steps,es", RESOLUTION_TIERS)
+@pytest.mark.parametrize("geometry", ["pair", "wall"])
+def test_restitution_within_half_percent_from_the_stated_resolution(geometry, steps, es):
+    for e in es:
+        for phase in (0.0, 0.25, 0.5, 0.75):
+            got, _ = _phased_restitution(geometry, e, steps, phase)
+            assert got == pytest.approx(e, rel=5e-3), (e, phase, got)
+
+
+# At the sandpile's own step (pdem/scenes/sandpile.toml: dt = 5e-6 s, E / 10): 4.5 steps per
+# elastic contact for a 3 m/s particle-particle impact, 8.1 against the glass wall (the wall's
+# M* = m and its softer glass lengthen the contact). Worst relative error over the four start
+# phases at 3 m/s, measured (%), and the bound asserted:
+#     e           0.1      0.3     0.5     0.7    0.9    0.98
+#     pair      +1195     27      14      8.1    1.6    1.0
+#     wall        43      13      4.6     2.7    1.2    0.29
+SANDPILE_DT_BOUNDS = {  # e: (pair, wall) bound on |e_measured / e - 1|
+    0.1: (13.0, 0.45), 0.3: (0.28, 0.14), 0.5: (0.15, 0.05), 0.7: (0.09, 0.03),
+    0.9: (0.02, 0.013), 0.98: (0.012, 0.0035)}
+
+
+@pytest.mark.parametrize("e", sorted(SANDPILE_DT_BOUNDS))
+@pytest.mark.parametrize("geometry", ["pair", "wall"])
+def test_restitution_at_the_sandpile_time_step(geometry, e):
+    """Binary alumina impacts (on glass for the wall) with the sandpile scene's materials,
+    stiffness reduction and dt, at its max_impact_speed: the accuracy the README states for
+    the default step (steps per contact from Johnson's elastic duration)."""
+    from pdem.materials import scaled_materials
+    from pdem.scene import load_scene
+    sand = load_scene("sandpile")
+    dt = sand.simulation.dt
+    v = sand.simulation.max_impact_speed
+    mats = {m.name: m for m in scaled_materials(sand)}
+    for name, key in (("alumina", "alumina_sand"), ("glass", "glass_sand")):
+        m = mats[name]
+        MATERIALS[key] = {"density": m.density, "E": m.youngs_modulus, "nu": m.poisson_ratio}
+    errors = []
+    for phase in (0.0, 0.25, 0.5, 0.75):
+        got, imp = _phased_restitution(geometry, e, 1, phase, mat="alumina_sand",
+                                       mat_b="glass_sand" if geometry == "wall" else None,
+                                       v=v, t_contact=dt)
+        errors.append(got / e - 1.0)
+    assert imp.dt == dt
+    steps = hertz_impact(imp.M, imp.Rs, imp.E, v)[2] / dt
+    assert steps == pytest.approx(4.46 if geometry == "pair" else 8.14, rel=1e-2)
+    bound = SANDPILE_DT_BOUNDS[e][0 if geometry == "pair" else 1]
+    worst = max(abs(x) for x in errors)
+    assert worst <= bound, errors
+    # and the 0.5 % of the fine step does not hold here, except against the wall at e = 0.98
+    assert worst > 5e-3 or (geometry == "wall" and e == 0.98)
+
+
 # ------------------------------------------------------------------------------------------
 # the clipped dashpot in closed form (Schwager & Poeschel 2007)
 # ------------------------------------------------------------------------------------------
