@@ -304,3 +304,139 @@ def test_kernel_rotates_spring_into_new_tangent_plane():
     assert np.allclose(ft, -kt * xi, rtol=1e-12, atol=1e-30)
     kn = 4.0 / 3.0 * prm[P_E_EFF] * math.sqrt(Rs * delta)
     assert np.dot(F, n) == pytest.approx(max(kn * delta, 0.0), rel=1e-12)
+
+
+# ------------------------------------------------------------------------------------------
+# oblique impacts across the whole angle range against Mindlin-Deresiewicz theory
+# ------------------------------------------------------------------------------------------
+#
+# The case of Kharaz, Gorham & Salman (2001, Powder Technol. 120:281) as MFIX's DEM05 runs it:
+# 5 mm alumina spheres on glass at 3.9 m/s, elastic (e = 1), mu = 0.092. Reference: the
+# Mindlin-Deresiewicz contact with partial slip, the theory Maw, Barber & Fawcett (1976, Wear
+# 38:101) solved for oblique impacts, computed here with the method of dimensionality reduction
+# (MDR: Popov & Hess 2015, "Method of Dimensionality Reduction in Contact Mechanics and
+# Friction", Springer, ch. 5; applied to oblique impacts by Lyashenko & Popov 2015, Sci. Rep.
+# 5:8479). The 3-D contact is replaced by a row of independent springs at -a < x < a, normal
+# stiffness E* dx and tangential stiffness 4 G* dx each (1/G* = (2 - nu1)/G1 + (2 - nu2)/G2, so
+# that the no-slip total is Mindlin's 8 G* a and the normal total Hertz's 2 E* a), pressed onto
+# the profile x^2 / R; a spring enters unloaded, sticks while |4 G* u_x| <= mu E* u_z and slips
+# at that limit otherwise; it is exact for the axisymmetric contact in the uncoupled (Goodman)
+# approximation that pdem, MBF, LIGGGHTS and MFIX all make. It shares no code with pdem.
+#
+# Tangential restitution e_t = (v_t' - R w') / v_t of the contact point, incidence theta from
+# the normal. In gross sliding (the whole contact slides throughout) the tangential impulse is
+# mu (1 + e) m v_n, so v_t' = v_t - mu (1 + e) v_n, R w' = mu (1 + e) v_n / K with K = I / (m R^2)
+# = 2/5 for a solid sphere, and
+#     e_t = 1 - mu (1 + e) (1 + 1/K) cot(theta),    valid while e_t >= 0,
+# i.e. for tan(theta) >= mu (1 + e) (1 + 1/K) (= 0.644, theta >= 32.8 deg here; Maw et al. 1976;
+# Wu, Thornton & Li 2003, Powder Technol. 135:433).
+
+KH_R, KH_V, KH_MU = 0.0025, 3.9, 0.092
+KH_G_STAR = 1.0 / ((2 - NU_A) / G_A + (2 - NU_W) / G_W)
+
+
+def mdr_oblique_impact(theta_deg, n_springs=1000, steps=4000, R=KH_R, v=KH_V, mu=KH_MU,
+                       E_s=E_STAR, G_s=KH_G_STAR, rho=RHO):
+    """Rebound (v_t', w', v_n') of an elastic sphere hitting a half-space at incidence theta,
+    Mindlin-Deresiewicz partial slip by MDR (see above); velocity Verlet at tc / steps, springs
+    on [0, 1.001 a_max] (the row is symmetric in x). w' > 0 is forward spin (v_t = w R rolls)."""
+    m = 4.0 / 3.0 * math.pi * R ** 3 * rho
+    inertia = 0.4 * m * R * R
+    th = math.radians(theta_deg)
+    vn, vt, w = v * math.cos(th), v * math.sin(th), 0.0       # vn > 0 approaching
+    d_max = (15.0 * m * vn * vn / (16.0 * E_s * math.sqrt(R))) ** 0.4
+    dt = 2.9432 * d_max / vn / steps
+    dx = 1.001 * math.sqrt(R * d_max) / n_springs
+    x2 = ((np.arange(n_springs) + 0.5) * dx) ** 2 / R
+    kz, kx = E_s * dx, 4.0 * G_s * dx
+    delta, ux, fn, ft = 0.0, np.zeros(n_springs), 0.0, 0.0
+    while True:
+        vn -= 0.5 * dt * fn / m
+        vt -= 0.5 * dt * ft / m
+        w += 0.5 * dt * ft * R / inertia   # the force -ft at the bottom spins the sphere forward
+        vc = vt - w * R                     # contact-point slip velocity
+        delta += dt * vn
+        uz = delta - x2
+        inside = uz > 0.0
+        ux = np.where(inside, ux + vc * dt, 0.0)
+        lim = mu * kz / kx * np.where(inside, uz, 0.0)
+        ux = np.clip(ux, -lim, lim)
+        fn = 2.0 * kz * float(np.sum(uz[inside]))
+        ft = 2.0 * kx * float(np.sum(ux))
+        vn -= 0.5 * dt * fn / m
+        vt -= 0.5 * dt * ft / m
+        w += 0.5 * dt * ft * R / inertia
+        if delta < 0.0 and vn < 0.0:
+            return vt, w, -vn
+
+
+def kharaz_pdem_impact(theta_deg, steps_per_contact=400):
+    """pdem's rebound (v_t', w', v_n') for the same impact (elastic, no damping)."""
+    global R, MASS
+    saved = R, MASS
+    R = KH_R
+    MASS = 4.0 / 3.0 * math.pi * R ** 3 * RHO
+    try:
+        th = math.radians(theta_deg)
+        v, w, _, _ = wall_impact(KH_V * math.sin(th), KH_V * math.cos(th), 1.0, KH_MU,
+                                 steps_per_contact=steps_per_contact, damping="none")
+    finally:
+        R, MASS = saved
+    return v[0], w[1], v[2]
+
+
+def test_mdr_reference_reproduces_the_gross_sliding_limit():
+    """The reference's own check: above theta = 32.8 deg it is the rigid-body sliding law, and
+    the normal rebound is elastic; it is converged in springs and steps."""
+    K = 0.4
+    for theta in (40.0, 60.0, 80.0):
+        vt, w, vn = mdr_oblique_impact(theta)
+        th = math.radians(theta)
+        v_n, v_t = KH_V * math.cos(th), KH_V * math.sin(th)
+        assert vn == pytest.approx(v_n, rel=2e-3)
+        assert vt == pytest.approx(v_t - 2.0 * KH_MU * v_n, rel=1e-4)
+        assert w * KH_R == pytest.approx(2.0 * KH_MU * v_n / K, rel=1e-4)
+        e_t = (vt - w * KH_R) / v_t
+        assert e_t == pytest.approx(1.0 - 2.0 * KH_MU * (1 + 1 / K) / math.tan(th), rel=1e-4)
+    coarse = mdr_oblique_impact(10.0, n_springs=500, steps=2000)
+    fine = mdr_oblique_impact(10.0)
+    assert coarse[1] == pytest.approx(fine[1], rel=1e-4)     # converged in the sticking regime
+
+
+# theta [deg]: pdem's measured rebound spin over the theory's, minus 1 (both tangential spring
+# conventions; see pdem.contact.kernel's docstring). In gross sliding they coincide.
+KHARAZ_ANGLES = (2.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 40.0, 60.0, 80.0)
+
+
+def test_oblique_impact_against_mindlin_deresiewicz_theory_all_angles():
+    """Across 2-80 degrees. Gross sliding (theta >= 30 deg here: it starts where the sticking
+    phase vanishes, below the rigid-body 32.8 deg): pdem equals the theory and the closed form.
+    Sticking / partial slip (theta < 30 deg): pdem's single spring with a Coulomb cap is not
+    Mindlin-Deresiewicz's partial slip; it under-predicts the rebound spin, by 4 % at 25 deg,
+    6 % at 20, 10 % at 15, 20 % at 10 and about 46 % at 2-5 deg, and over-predicts e_t (by 0.26
+    at 10 deg). The asserted bounds are those measurements, so that the README's statement of
+    the error stays true; the deviation shrinks monotonically towards gross sliding."""
+    K = 0.4
+    spin_err, et_err = [], []
+    for theta in KHARAZ_ANGLES:
+        th = math.radians(theta)
+        v_t = KH_V * math.sin(th)
+        ref = mdr_oblique_impact(theta)
+        got = kharaz_pdem_impact(theta)
+        spin_err.append(got[1] / ref[1] - 1.0)
+        et_err.append((got[0] - got[1] * KH_R) / v_t - (ref[0] - ref[1] * KH_R) / v_t)
+        assert got[2] == pytest.approx(ref[2], rel=2e-3)              # elastic normal rebound
+        if theta >= 30.0:
+            assert got[1] == pytest.approx(ref[1], rel=2e-3)
+            assert abs(et_err[-1]) < 2e-3
+            if math.tan(th) >= 2.0 * KH_MU * (1 + 1 / K):
+                e_t = (got[0] - got[1] * KH_R) / v_t
+                assert e_t == pytest.approx(1.0 - 2.0 * KH_MU * (1 + 1 / K) / math.tan(th),
+                                            abs=2e-3)
+    bounds = {2.0: 0.48, 5.0: 0.49, 10.0: 0.21, 15.0: 0.105, 20.0: 0.07, 25.0: 0.045}
+    for theta, err in zip(KHARAZ_ANGLES, spin_err):
+        if theta in bounds:
+            assert -bounds[theta] <= err < 0.0, (theta, err)
+    sticking = [e for t, e in zip(KHARAZ_ANGLES, spin_err) if 5.0 <= t < 30.0]
+    assert all(a < b for a, b in zip(sticking, sticking[1:])), spin_err
+    assert max(abs(e) for t, e in zip(KHARAZ_ANGLES, et_err) if t == 10.0) < 0.27

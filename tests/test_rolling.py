@@ -309,3 +309,25 @@ def test_pair_constant_torque_rolling_and_at_rest():
     assert np.allclose(w + dw, (1.0 - BETA_ROLL) * w, rtol=1e-12, atol=0.0)
     M0, *_ = _pair_roll_torque(np.zeros(3), mu_r, dt)
     assert np.all(M0 == 0.0)
+
+
+def test_constant_torque_creeps_on_a_gentle_slope_as_documented():
+    """The at-rest branch is a stiff dashpot, not a static hold: on a slope gentler than
+    atan(mu_r) a sphere rolls at the constant speed where the capped torque BETA_ROLL I w / dt
+    balances the gravity torque m g R sin(theta) about the contact point, v = w R =
+    g sin(theta) dt R^2 / (BETA_ROLL I / m) (kernel.rolling_torque's docstring; epsd holds it)."""
+    mu_r, th = 0.1, math.radians(3.0)
+    g = (G_ACC * math.sin(th), 0.0, -G_ACC * math.cos(th))
+    sim = Simulation(scene("constant_torque", mu_r, gravity=g))
+    for _ in range(20000):
+        sim.advance()
+    v_creep = G_ACC * math.sin(th) * sim.dt * R * R / (BETA_ROLL * 0.4 * R * R)
+    assert v_creep < 1e-4                                  # slow, but not at rest
+    x1 = state(sim)[0][0]
+    t1 = sim.time
+    for _ in range(20000):
+        sim.advance()
+    pos, vel, w = state(sim)
+    assert vel[0] == pytest.approx(v_creep, rel=1e-6)
+    assert w[1] * R == pytest.approx(v_creep, rel=1e-6)
+    assert pos[0] - x1 == pytest.approx(v_creep * (sim.time - t1), rel=1e-6)

@@ -15,6 +15,22 @@ xi is the tangential spring (history): each step it is rotated into the current 
 contact does not create tangential force from nothing), then incremented by v_t dt; while sliding it is rescaled so that Kt |xi|
 equals the Coulomb limit mu Fn (the spring never stores more than the friction can hold).
 
+How good this is, against Mindlin-Deresiewicz partial-slip theory (Maw, Barber & Fawcett 1976,
+computed exactly by the method of dimensionality reduction, Popov & Hess 2015; reference code
+and numbers in tests/test_physics_tangential.py), for Kharaz et al.'s (2001) 5 mm alumina on
+glass at 3.9 m/s, e = 1, mu = 0.092: in gross sliding (incidence >= 30 deg) pdem and theory
+agree within 0.2 %; below, where the contact first sticks, the single spring with a Coulomb cap
+misses the theory's micro-slip: the rebound spin is 4 % low at 25 deg, 6 % at 20, 10 % at 15,
+20 % at 10 and 46 % at 2-5 deg. The other common convention, Kt(delta) times the accumulated
+displacement without any rescaling (LIGGGHTS' and MFIX's total-displacement form), was measured
+the same way: identical from 20 deg up, 17 % low at 10 deg, 81 % at 5 deg and 100 % at 2 deg.
+The two differ by 4 % at 10 deg, far less than either differs from the theory, and the rescaled
+form is the better one below 10 deg, so it is kept; neither is right in the sticking regime.
+(Thornton, Cummins & Cleary 2011, Powder Technol. 210:189, compare such models against the
+theory and reach the same qualitative conclusion as we recall it; their numbers were not
+checked here.) A Di Renzo & Di Maio (2005) style stiffness of 2/3 Kt over-predicts the spin
+instead (+10 % at 10 deg, +34 % at 5 deg).
+
 The Coulomb cap uses the total (clipped) normal force, not the paper's elastic part |Kn delta_n|:
 friction is proportional to the contact force actually transmitted, which is what makes the
 tangential impulse of a sliding impact equal mu times the normal impulse (the rigid-body sliding
