@@ -169,13 +169,14 @@ def test_epsd_on_a_slope_rolls_only_above_atan_mu_r(theta_deg, rolls):
         assert abs(travelled) < 1e-5 and abs(vel[0]) < 1e-4
 
 
-def test_rolling_epsd_parallel_bit_identical(tmp_path):
+@pytest.mark.parametrize("rolling", ["epsd", "constant_torque"])
+def test_rolling_parallel_bit_identical(tmp_path, rolling):
     here = Path(__file__).parent
     mpiexec = Path(sys.executable).parent / "mpiexec"
     if not mpiexec.exists():
         pytest.skip(f"no mpiexec next to {sys.executable}")
     text = (here / "scenes" / "dense_box.toml").read_text()
-    text = text.replace('rolling = "none"', 'rolling = "epsd"').replace(
+    text = text.replace('rolling = "none"', f'rolling = "{rolling}"').replace(
         "friction = 0.3", "friction = 0.3\nrolling_friction = 0.05").replace(
         "friction = 0.2", "friction = 0.2\nrolling_friction = 0.02")
     sc = tmp_path / "rolling_box.toml"
@@ -188,8 +189,9 @@ def test_rolling_epsd_parallel_bit_identical(tmp_path):
                            capture_output=True, text=True, timeout=240)
         assert p.returncode == 0, p.stdout + p.stderr
         out[n] = np.load(f)
-    assert out[1]["pair_springs"].shape[1] == 6
-    assert np.any(out[1]["pair_springs"][:, 3:] != 0.0)     # rolling springs are in use
+    if rolling == "epsd":
+        assert out[1]["pair_springs"].shape[1] == 6
+        assert np.any(out[1]["pair_springs"][:, 3:] != 0.0)     # rolling springs are in use
     for key in ("position", "v", "omega", "pair_ids", "pair_springs", "wall_springs"):
         assert np.array_equal(out[1][key], out[2][key]), key
 
