@@ -27,6 +27,42 @@ class UsageError(Exception):
     """Bad command-line input (exit 2)."""
 
 
+class AgreedError(Exception):
+    """Raised on every rank at once, after the ranks agreed that one or more of them failed
+    (see :func:`_agree`); ``code`` is the exit status, the message names the failed rank(s)."""
+
+    def __init__(self, message: str, code: int):
+        super().__init__(message)
+        self.code = code
+
+
+def _agree(comm, work):
+    """Run ``work()`` on this rank and let every rank know how every other rank fared before
+    any goes on: one allgather of (exit status, message) or None per rank. Where a step can
+    fail on some ranks only (each rank reads the scene file itself; rank 0 alone creates the
+    output folder), the ranks that did not fail would otherwise walk into the next collective
+    and wait there for ever. On one rank the error is simply raised."""
+    from .io import CheckpointError
+    from .scene import SceneError
+    if getattr(comm, "size", 1) <= 1:
+        return work()
+    value, failure = None, None
+    try:
+        value = work()
+    except (SceneError, UsageError, CheckpointError) as exc:
+        failure = (EXIT_INPUT, f"error: {exc}")
+    except Exception as exc:  # noqa: BLE001 - reported by every rank below
+        failure = (EXIT_ERROR, f"error: {type(exc).__name__}: {exc}")
+    outcomes = comm.allgather(failure)
+    failed = [(r, f) for r, f in enumerate(outcomes) if f is not None]
+    if not failed:
+        return value
+    if len(failed) == len(outcomes) and len({f for _, f in failed}) == 1:
+        raise AgreedError(failed[0][1][1], failed[0][1][0])  # every rank: the same error
+    lines = [f"[rank {r}] {msg}" for r, (_, msg) in failed]
+    raise AgreedError("\n".join(lines), failed[0][1][0])
+
+
 # Subcommands that live in their own modules. Each module provides
 # ``add_arguments(parser)`` and ``main(args, out, comm_factory) -> int`` (exit status);
 # ``comm_factory()`` returns the MPI communicator when the command needs one.
@@ -156,11 +192,14 @@ def _cmd_run(args, out, comm) -> int:
     from .simulation import (Simulation, load_checkpoint_collective, restore_insertion,
                              run_simulation)
 
-    _positive("dt", args.dt)
-    _positive("duration", args.duration)
-    if args.steps is not None and args.steps < 0:
-        raise UsageError(f"--steps = {args.steps}: must be >= 0")
-    scene = load_scene(args.scene)
+    def read_input():
+        _positive("dt", args.dt)
+        _positive("duration", args.duration)
+        if args.steps is not None and args.steps < 0:
+            raise UsageError(f"--steps = {args.steps}: must be >= 0")
+        return load_scene(args.scene)
+
+    scene = _agree(comm, read_input)  # every rank reads the scene file for itself
     root = comm.rank == 0
     say = out if root else (lambda *a, **k: None)
     t0 = time.perf_counter()
@@ -215,6 +254,19 @@ def _cmd_run(args, out, comm) -> int:
         out_dir = Path(args.restart).parent
     else:
         out_dir = Path("pdem-out") / scene.name
+
+    def make_out_dir():  # rank 0 writes every output file
+        if not root:
+            return
+        try:
+            out_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise UsageError(f"--out {out_dir}: cannot create the output folder: "
+                             f"{exc.strerror or exc}") from None
+        if not os.access(out_dir, os.W_OK | os.X_OK):
+            raise UsageError(f"--out {out_dir}: the output folder is not writable")
+
+    _agree(comm, make_out_dir)
     say(f"pdem {__version__}: scene {scene.name} ({scene.source}) on {comm.size} rank(s)")
     if ck is not None:
         say(f"  restart from {args.restart}: step {sim.step}, t = {sim.time:.6g} s (written by "
@@ -327,7 +379,11 @@ def main(argv=None) -> int:
             return _cmd_scenes(args, out)
         if args.command == "scene":
             return _cmd_scene(args, out)
+    except AgreedError as exc:
+        return _fail(comm, exc.code, str(exc), collective=True)
     except (SceneError, UsageError) as exc:
+        # outside _agree these come from data every rank holds alike (the parsed scene, the
+        # options, the checkpoint rank 0 broadcast), so every rank raises them together
         return _fail(comm, EXIT_INPUT, f"error: {exc}", collective=True)
     except InstabilityError as exc:
         return _fail(comm, EXIT_UNSTABLE, f"unstable: {exc}", collective=True)
@@ -350,9 +406,9 @@ def main(argv=None) -> int:
 def _fail(comm, code: int, message: str, collective: bool) -> int:
     """Report an error once and make sure no rank is left hanging.
 
-    ``collective``: every rank raised the same error at the same point (scene errors are found
-    by every rank; instability and migration failures are agreed by a reduction), so rank 0
-    prints and all return normally. Otherwise only this rank knows: it prints (with its rank)
+    ``collective``: every rank raised the error at the same point (a failure in a step that can
+    fail on some ranks only is agreed by :func:`_agree`; instability and migration failures
+    by a reduction), so rank 0 prints and all return normally. Otherwise only this rank knows: it prints (with its rank)
     and aborts the whole job."""
     size = getattr(comm, "size", 1) if comm is not None else 1
     if size <= 1:

@@ -237,3 +237,56 @@ def test_energy_blow_up_is_unstable(tmp_path, dt):
     assert ke_end > 1.5 * ke0 or int(rows[-1]["particles"]) < 2
     assert out.returncode == 3, (out.stdout, out.stderr)
     assert "unstable" in out.stderr
+
+
+# ------------------------------------------------------------------------------------------
+# an error on some ranks only ends every rank (mpiexec MPMD: each rank gets its own command)
+# ------------------------------------------------------------------------------------------
+
+MPIEXEC = Path(sys.executable).parent / "mpiexec"
+
+
+def per_rank_run(rank_args, cwd, timeout=120):
+    """``mpiexec -n 1 CMD0 : -n 1 CMD1 ...``, rank r running ``python -m pdem run *rank_args[r]``
+    inside a shell that prints that rank's own exit status; returns (mpiexec's status, stderr,
+    {rank: status})."""
+    segments = []
+    for args in rank_args:
+        cmd = " ".join([sys.executable, "-m", "pdem", "run", *map(str, args)])
+        segments += [":", "-n", "1", "sh", "-c", f'{cmd}; s=$?; echo "rank $PMI_RANK exit $s" >&2; exit $s']
+    proc = subprocess.run([str(MPIEXEC), *segments[1:]], cwd=cwd, capture_output=True, text=True,
+                          timeout=timeout)
+    status = {int(r): int(c) for r, c in re.findall(r"rank (\d+) exit (\d+)", proc.stderr)}
+    return proc.returncode, proc.stderr, status
+
+
+@pytest.mark.skipif(not MPIEXEC.exists(), reason=f"no mpiexec next to {sys.executable}")
+@pytest.mark.parametrize("bad_rank", [1, 0])
+def test_scene_unreadable_on_one_rank_ends_both(tmp_path, bad_rank):
+    (tmp_path / "ok.toml").write_text(scene_text("two-spheres", tmp_path))
+    args = [["ok.toml", "--steps", 1, "--out", "o"] for _ in range(2)]
+    args[bad_rank][0] = "missing.toml"   # as if the file were absent on that rank's node
+    rc, err, status = per_rank_run(args, tmp_path)
+    assert status == {0: 2, 1: 2}, (rc, err)
+    assert rc == 2 and "Traceback" not in err
+    assert f"[rank {bad_rank}] error: missing.toml: no such scene file" in err, err
+    assert err.count("error:") == 1, err
+
+
+@pytest.mark.skipif(not MPIEXEC.exists(), reason=f"no mpiexec next to {sys.executable}")
+def test_output_folder_rank0_cannot_create_ends_both(tmp_path):
+    (tmp_path / "ok.toml").write_text(scene_text("two-spheres", tmp_path))
+    (tmp_path / "a_file").write_text("")
+    # rank 0 alone creates the output folder; under a regular file it cannot
+    rc, err, status = per_rank_run([["ok.toml", "--steps", 1, "--out", "a_file/o"],
+                                    ["ok.toml", "--steps", 1, "--out", "o"]], tmp_path)
+    assert status == {0: 2, 1: 2}, (rc, err)
+    assert rc == 2 and "Traceback" not in err
+    assert "[rank 0] error: --out a_file/o: cannot create the output folder" in err, err
+    assert err.count("error:") == 1, err
+
+
+def test_output_folder_cannot_create_serial(tmp_path):
+    (tmp_path / "a_file").write_text("")
+    assert_input_error(pdem("run", "two-spheres", "--steps", 1, "--out", "a_file/o", cwd=tmp_path),
+                       "--out a_file/o: cannot create the output folder")
