@@ -221,14 +221,6 @@ class SlabDecomposition:
         """Number of ghost rows from the last ``build_ghosts`` (0 before the first)."""
         return 0 if self._ghost_plan is None else self._ghost_plan.n_ghost
 
-    def ghost_counts(self) -> dict[int, int]:
-        """Rows received from each neighbour at the last ``build_ghosts``."""
-        return {} if self._ghost_plan is None else dict(self._ghost_plan.recv_counts)
-
-    def ghost_send_rows(self) -> dict[int, np.ndarray]:
-        """Owned-row indices sent to each neighbour at the last ``build_ghosts`` (copies)."""
-        return {} if self._ghost_plan is None else {p: r.copy() for p, r in self._ghost_plan.send_rows.items()}
-
     # -- migration ------------------------------------------------------------
     def migrate(
         self,

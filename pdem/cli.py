@@ -75,25 +75,7 @@ PLUGIN_COMMANDS = {
 
 def _plugin(module: str):
     import importlib
-    try:
-        return importlib.import_module(module)
-    except ModuleNotFoundError as exc:
-        if exc.name != module:
-            raise
-        return _MissingPlugin(module)
-
-
-class _MissingPlugin:
-    """Placeholder so that ``--help`` works while a subcommand's module is not written yet."""
-
-    def __init__(self, module):
-        self.module = module
-
-    def add_arguments(self, parser):
-        parser.add_argument("rest", nargs="*", help=argparse.SUPPRESS)
-
-    def main(self, args, out, comm_factory):
-        raise UsageError(f"this command is not available in this version ({self.module} missing)")
+    return importlib.import_module(module)
 
 
 def _build_parser() -> argparse.ArgumentParser:

@@ -14,8 +14,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
-
 
 def effective_youngs_modulus(E_i: float, nu_i: float, E_j: float, nu_j: float) -> float:
     """E* [Pa] from 1/E* = (1-nu_i^2)/E_i + (1-nu_j^2)/E_j (Johnson 1985, Eq. 4.22)."""
@@ -97,17 +95,3 @@ def material_index(scene) -> dict[str, int]:
     """Material name -> index in declaration order (the particle ``material`` array uses these)."""
     return {m.name: k for k, m in enumerate(scene.materials)}
 
-
-def pair_table(scene, fill) -> np.ndarray:
-    """A symmetric (n_mat, n_mat) float64 table with ``fill(mat_i, mat_j, interaction)`` where the
-    pair has an interaction, NaN elsewhere."""
-    mats = scaled_materials(scene)
-    inter = interaction_lookup(scene)
-    n = len(mats)
-    out = np.full((n, n), np.nan)
-    for i in range(n):
-        for j in range(n):
-            key = tuple(sorted((mats[i].name, mats[j].name)))
-            if key in inter:
-                out[i, j] = fill(mats[i], mats[j], inter[key])
-    return out

@@ -299,7 +299,6 @@ NORMAL_MODELS = ("hertz", "linear")
 DAMPING_MODELS = ("restitution", "paper", "none")
 TANGENTIAL_MODELS = ("mindlin", "none")
 ROLLING_MODELS = ("none", "constant_torque", "epsd")
-ROLLING_PLANNED = ()
 WALL_KINDS = ("plane", "rectangle")
 ARRANGEMENTS = ("random", "lattice")
 DECOMPOSITION_AXES = ("auto", "x", "y", "z")
@@ -449,13 +448,11 @@ class _Reader:
         return value
 
     def choice(self, table: dict, key: str, path: str, allowed: Tuple[str, ...],
-               default: Any = _REQUIRED, planned: Tuple[str, ...] = ()) -> str:
+               default: Any = _REQUIRED) -> str:
         options = ", ".join(_fmt(a) for a in allowed)
         value = self._get(table, key, path, default, f"one of {options}")
         if not isinstance(value, str):
             raise self.fail(path, f"must be one of {options}, not {_type_name(value)}", value)
-        if value in planned:
-            raise self.fail(path, f"not implemented yet; allowed now: {options}", value)
         if value not in allowed:
             raise self.fail(path, f"unknown value; allowed: {options}", value)
         return value
@@ -540,8 +537,7 @@ def _parse_contact(r: _Reader, doc: dict) -> ContactSettings:
     normal = r.choice(t, "normal", "contact.normal", NORMAL_MODELS, "hertz")
     damping = r.choice(t, "damping", "contact.damping", DAMPING_MODELS, "restitution")
     tangential = r.choice(t, "tangential", "contact.tangential", TANGENTIAL_MODELS, "mindlin")
-    rolling = r.choice(t, "rolling", "contact.rolling", ROLLING_MODELS, "none",
-                       planned=ROLLING_PLANNED)
+    rolling = r.choice(t, "rolling", "contact.rolling", ROLLING_MODELS, "none")
     reduction = r.number(t, "stiffness_reduction", "contact.stiffness_reduction", 1.0, _ge(1.0))
     k = r.number(t, "linear_stiffness", "contact.linear_stiffness", None, _POSITIVE, "N/m")
     tc = r.number(t, "collision_duration", "contact.collision_duration", None, _POSITIVE, "s")

@@ -1,4 +1,5 @@
-"""Package boundaries: pdem never imports mpi4py; decomposition never imports pdem."""
+"""Package boundaries: pdem never imports mpi4py; decomposition never imports pdem; no dead
+definitions."""
 import ast
 import os
 import subprocess
@@ -51,3 +52,42 @@ def test_kernels_run_without_jit(tmp_path):
         last = (tmp_path / f"o{flag}" / "diagnostics.csv").read_text().splitlines()[-1].split(",")
         results.append(float(last[7]))  # total kinetic energy after the impact
     assert results[0] == results[1] or abs(results[0] - results[1]) <= 1e-12 * abs(results[1])
+
+
+def _definitions_and_uses():
+    """(definitions, used names): every function, class, method and module-level constant
+    defined in pdem/, decomposition/ and scripts/, and every name the code base (tests included)
+    refers to, as a name, an attribute or a string (getattr, __all__, plugin tables)."""
+    defined, used = [], set()
+    files = [p for d in ("pdem", "decomposition", "scripts", "tests") for p in (ROOT / d).rglob("*.py")]
+    for path in files:
+        tree = ast.parse(path.read_text(), filename=str(path))
+        mine = path.parts[len(ROOT.parts)] != "tests"
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Name):
+                used.add(node.id)
+            elif isinstance(node, ast.Attribute):
+                used.add(node.attr)
+            elif isinstance(node, ast.Constant) and isinstance(node.value, str):
+                used.update(node.value.replace(".", " ").replace(":", " ").split())
+            elif isinstance(node, ast.alias):
+                used.add(node.name.split(".")[-1])
+        if not mine:
+            continue
+        for node in tree.body:
+            if isinstance(node, (ast.FunctionDef, ast.ClassDef)):
+                defined.append((path, node.name))
+                if isinstance(node, ast.ClassDef):
+                    defined += [(path, f.name) for f in node.body if isinstance(f, ast.FunctionDef)]
+            elif isinstance(node, ast.Assign):
+                defined += [(path, t.id) for t in node.targets if isinstance(t, ast.Name)]
+    return defined, used
+
+
+def test_no_dead_definitions():
+    """Nothing is defined that no code, script or test refers to (dunders aside). A name
+    that is referred to only from a path that can never run is not caught here."""
+    defined, used = _definitions_and_uses()
+    dead = [f"{p.relative_to(ROOT)}: {name}" for p, name in defined
+            if name not in used and not (name.startswith("__") and name.endswith("__"))]
+    assert not dead, dead

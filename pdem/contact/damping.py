@@ -14,7 +14,7 @@ sub-models differ only in the damping ratio ``zeta`` they derive from the restit
     Kn ~ delta^(1/2) the law above is the Antypov & Elliott (2011, EPL 94:50004) form
     c = alpha sqrt(M* k_H) delta^(1/4) with alpha = 2 zeta, whereas the exact unclipped value is
     alpha = sqrt(5) zeta_lin; the measured restitution is therefore too high (see
-    ``restitution_of_damping`` and docs/physics.md for the measured table).
+    ``restitution_of_damping``; tests/test_physics_normal.py measures it in DEM impacts).
 ``restitution`` (default)
     zeta chosen so that the *measured* restitution of a binary collision, with the normal force
     clipped at zero (never attractive), equals the requested ``e``. Both the Hertz law above and
@@ -38,7 +38,6 @@ from __future__ import annotations
 import math
 from functools import lru_cache
 
-import numpy as np
 from numba import njit
 
 NORMAL_MODELS = ("hertz", "linear")
@@ -163,11 +162,3 @@ def damping_ratio(model: str, normal: str, e: float) -> float:
         return damping_ratio_for_restitution(e, normal)
     raise ValueError(f"damping model {model!r} not in {DAMPING_MODELS}")
 
-
-def restitution_table(normal: str, values=(0.05, 0.1, 0.2, 0.3, 0.5, 0.7, 0.9, 0.98, 1.0)):
-    """Rows (e_requested, zeta_paper, e_paper_measured, zeta_exact) for the docs."""
-    rows = []
-    for e in values:
-        zp = linear_damping_ratio(e)
-        rows.append((e, zp, restitution_of_damping(zp, normal), damping_ratio_for_restitution(e, normal)))
-    return np.array(rows)
