@@ -1,7 +1,6 @@
 """The ``pdem`` command (``python -m pdem``): run, params, scenes, scene.
 
-Exit status: 0 success, 2 bad input (scene, options, checkpoint), 3 the run was stopped as
-numerically unstable, 1 anything else. Under MPI every rank runs this; only rank 0 prints, and
+Exit status: see ``EXIT_STATUS_HELP``. Under MPI every rank runs this; only rank 0 prints, and
 an error on any rank ends every rank promptly.
 """
 from __future__ import annotations
@@ -21,6 +20,15 @@ EXIT_OK = 0
 EXIT_ERROR = 1
 EXIT_INPUT = 2
 EXIT_UNSTABLE = 3
+EXIT_SIGINT = 130    # 128 + SIGINT (2), the shells' convention for "ended by signal N"
+EXIT_SIGTERM = 143   # 128 + SIGTERM (15)
+
+EXIT_STATUS_HELP = (
+    "exit status: 0 success; 2 bad input (scene, options, checkpoint; the message names the "
+    "file, the key and the allowed range); 3 stopped as numerically unstable; 130 stopped by "
+    "SIGINT (Ctrl-C), 143 stopped by SIGTERM (in the step loop after writing a last "
+    "checkpoint to continue from with --restart; a second signal stops at once); 1 anything "
+    "else. Under MPI every rank ends with the same status and rank 0 prints.")
 
 
 class UsageError(Exception):
@@ -87,7 +95,8 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"pdem {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
-    r = sub.add_parser("run", help="run a scene (default: the embedded sandpile)")
+    r = sub.add_parser("run", help="run a scene (default: the embedded sandpile)",
+                       epilog=EXIT_STATUS_HELP)
     r.add_argument("scene", nargs="?", default="sandpile",
                    help="scene file (TOML) or embedded scene name (see `scenes`); default sandpile")
     r.add_argument("--out", type=Path, default=None,
@@ -369,8 +378,8 @@ def main(argv=None) -> int:
         return _fail(comm, EXIT_INPUT, f"error: {exc}", collective=True)
     except InstabilityError as exc:
         return _fail(comm, EXIT_UNSTABLE, f"unstable: {exc}", collective=True)
-    except KeyboardInterrupt:
-        return _fail(comm, EXIT_ERROR, "interrupted", collective=False)
+    except KeyboardInterrupt:  # Ctrl-C outside the step loop, or a second one inside it
+        return _fail(comm, EXIT_SIGINT, "interrupted", collective=False)
     except Exception as exc:  # noqa: BLE001 - last line of defence: one message, all ranks end
         from decomposition import LauncherMismatchError, DecompositionError, MigrationError
         if isinstance(exc, LauncherMismatchError):

@@ -290,3 +290,34 @@ def test_output_folder_cannot_create_serial(tmp_path):
     (tmp_path / "a_file").write_text("")
     assert_input_error(pdem("run", "two-spheres", "--steps", 1, "--out", "a_file/o", cwd=tmp_path),
                        "--out a_file/o: cannot create the output folder")
+
+
+# ------------------------------------------------------------------------------------------
+# exit statuses (the signal statuses of a running run: tests/test_checkpoint.py)
+# ------------------------------------------------------------------------------------------
+
+def test_run_help_documents_every_exit_status(tmp_path):
+    from pdem import cli
+    out = pdem("run", "--help", cwd=tmp_path)
+    assert out.returncode == 0
+    text = " ".join(out.stdout.split())
+    for code, needle in [(cli.EXIT_OK, "success"), (cli.EXIT_INPUT, "bad input"),
+                         (cli.EXIT_UNSTABLE, "stopped as numerically unstable"),
+                         (cli.EXIT_SIGINT, "stopped by SIGINT"),
+                         (cli.EXIT_SIGTERM, "stopped by SIGTERM"), (cli.EXIT_ERROR, "anything else")]:
+        assert f"{code} {needle}" in text, (code, needle, text)
+    assert (cli.EXIT_SIGINT, cli.EXIT_SIGTERM) == (130, 143)
+    readme = " ".join((Path(__file__).parents[1] / "README.md").read_text().split())
+    assert "130 stopped by SIGINT (Ctrl-C) and 143 by SIGTERM" in readme
+
+
+def test_ctrl_c_before_the_step_loop_exits_130(monkeypatch, capsys):
+    """Ctrl-C while the scene is read (no checkpoint yet) still ends with 128 + SIGINT."""
+    import pdem.scene
+    from pdem import cli
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(pdem.scene, "load_scene", interrupted)
+    assert cli.main(["run", "two-spheres", "--steps", "1"]) == 130
+    assert "interrupted" in capsys.readouterr().err
