@@ -215,6 +215,14 @@ def _cmd_run(args, out, comm) -> int:
     # hard ceiling on dt ([stability] max_dt_ratio x t_Rayleigh), lifted only by --force
     _ceiling = scene.stability.max_dt_ratio
     _ratio = sim.timestep.dt / sim.timestep.rayleigh
+    # floor: below MIN_DT_FRACTION x t_Rayleigh one contact takes thousands of steps (a Hertz
+    # impact lasts a few t_Rayleigh), beyond the start-up impact check's step budget
+    from .scene import MIN_DT_FRACTION
+    if _ratio < MIN_DT_FRACTION:
+        raise UsageError(f"dt = {sim.timestep.dt:.3g} s is {_ratio:.3g} x the Rayleigh time "
+                         f"{sim.timestep.rayleigh:.3g} s, below the smallest supported "
+                         f"{MIN_DT_FRACTION:g} x t_Rayleigh = "
+                         f"{MIN_DT_FRACTION * sim.timestep.rayleigh:.3g} s (simulation.dt or --dt)")
     if _ratio > _ceiling and not getattr(args, "force", False):
         raise UsageError(f"dt = {sim.timestep.dt:.3g} s is {_ratio:.2f} x the Rayleigh time "
                          f"{sim.timestep.rayleigh:.3g} s, above the ceiling stability.max_dt_ratio = "

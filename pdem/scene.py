@@ -104,7 +104,11 @@ Errors are ``SceneError`` with messages of the form
 ``scene.toml: materials.alumina.poisson_ratio = 0.7: must be in [0, 0.5)``. Array-of-table
 entries are named zero-based in declaration order (``particles[1]`` is the second block).
 Numbers may be TOML integers or floats (not booleans, not nan/inf); integer keys (``count``,
-``seed``, ``diagnostics_every``) must be TOML integers.
+``seed``, ``diagnostics_every``) must be TOML integers. Every number is also bounded above (and
+where needed below) by the ``MAX_*`` / ``MIN_*`` constants below (lengths 1e6 m, speeds 1e3 m/s,
+times 1e6 s, moduli [1e3, 1e13] Pa, densities [1, 1e5] kg/m^3, radii >= 1e-7 m, stiffness
+reduction <= 1e6, dt <= 1 s, dt_fraction >= 1e-3, counts <= 1e8, ...), the range in which
+pdem's arithmetic stays finite; the message states the range.
 """
 from __future__ import annotations
 
@@ -358,6 +362,36 @@ def _interval(lo: float, hi: float, lo_closed: bool, hi_closed: bool):
 _POSITIVE = _gt(0.0)
 _NON_NEGATIVE = _ge(0.0)
 
+# Upper (and some lower) bounds on every number, far outside any granular scene but inside the
+# range where pdem's arithmetic stays finite: squares and cubes of lengths, moduli and masses,
+# step counts (duration / dt) and their conversion to integers. A scene outside them is refused
+# with the key, the value and the range instead of failing later in a division or a conversion.
+MAX_LENGTH = 1e6          # m: coordinates, vector components, radii, skin
+MAX_SPEED = 1e3           # m/s: velocities, max_impact_speed
+MAX_SPIN = 1e6            # rad/s: angular velocities
+MAX_GRAVITY = 1e4         # m/s^2 per component (1000 g)
+MAX_TIME = 1e6            # s: duration, intervals, start times
+MIN_RADIUS = 1e-7         # m: 0.1 um
+MIN_MODULUS, MAX_MODULUS = 1e3, 1e13        # Pa: soft gels to 10x diamond
+MIN_DENSITY, MAX_DENSITY = 1.0, 1e5          # kg/m^3
+MAX_STIFFNESS_REDUCTION = 1e6
+MAX_COUNT = 10 ** 8       # particles per block or inlet
+MAX_SEED = 2 ** 63 - 1    # stored as int64
+MAX_COEFFICIENT = 100.0   # friction, rolling friction, stability tolerances
+MAX_ENERGY_GROWTH = 1e12  # pdem.sweep measures unstable impacts with the monitor relaxed to it
+
+
+MIN_DT_FRACTION = 1e-3     # below it a contact takes thousands of steps (see pdem.cli)
+_SEED = ((lambda v: 0 <= v <= MAX_SEED), f"in [0, {MAX_SEED}]")
+
+
+def _up_to(hi: float):
+    return _interval(0.0, hi, False, True)
+
+
+def _count(hi: int):
+    return (lambda v: 1 <= v <= hi), f"in [1, {hi}]"
+
 
 class _Reader:
     """Typed, range-checked access to the parsed TOML, raising SceneError with key paths."""
@@ -419,9 +453,13 @@ class _Reader:
             return default
         if not _is_number(value):
             raise self.fail(path, f"must be {expects}, not {_type_name(value)}", value)
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:  # an integer beyond the float range
+            value = math.inf
         if not math.isfinite(value):
-            raise self.fail(path, f"must be a finite number", value)
+            raise self.fail(path, "must be a finite number"
+                            + (f" {check[1]}" if check else ""), table[key])
         if check is not None and not check[0](value):
             raise self.fail(path, f"must be {check[1]}" + (f" [{unit}]" if unit else ""),
                             table[key])
@@ -458,7 +496,8 @@ class _Reader:
         return value
 
     # -- vectors --------------------------------------------------------------------------
-    def _as_vec3(self, value: Any, path: str, shown: Any) -> Vec3:
+    def _as_vec3(self, value: Any, path: str, shown: Any, limit: float = MAX_LENGTH,
+                 unit: str = "m") -> Vec3:
         if (not isinstance(value, list) or len(value) != 3
                 or not all(_is_number(v) for v in value)):
             if isinstance(value, list) and all(_is_number(v) for v in value):
@@ -466,25 +505,31 @@ class _Reader:
             else:
                 why = "must be an array of 3 numbers [x, y, z]"
             raise self.fail(path, why, shown)
-        vec = tuple(float(v) for v in value)
-        if not all(math.isfinite(v) for v in vec):
-            raise self.fail(path, "must hold finite numbers", shown)
+        try:
+            vec = tuple(float(v) for v in value)
+        except OverflowError:  # an integer beyond the float range
+            vec = (math.inf,)
+        if not all(math.isfinite(v) and abs(v) <= limit for v in vec):
+            raise self.fail(path, f"must hold finite numbers in [-{limit:g}, {limit:g}] [{unit}]",
+                            shown)
         return vec  # type: ignore[return-value]
 
-    def vec3(self, table: dict, key: str, path: str, default: Any = _REQUIRED) -> Any:
+    def vec3(self, table: dict, key: str, path: str, default: Any = _REQUIRED,
+             limit: float = MAX_LENGTH, unit: str = "m") -> Any:
         value = self._get(table, key, path, default, "an array of 3 numbers [x, y, z]")
         if value is default and key not in table:
             return default
-        return self._as_vec3(value, path, value)
+        return self._as_vec3(value, path, value, limit, unit)
 
-    def vec3_list(self, table: dict, key: str, path: str, default: Any = _REQUIRED) -> Any:
+    def vec3_list(self, table: dict, key: str, path: str, default: Any = _REQUIRED,
+                  limit: float = MAX_LENGTH, unit: str = "m") -> Any:
         expects = "a non-empty array of 3-vectors [[x, y, z], ...]"
         value = self._get(table, key, path, default, expects)
         if value is default and key not in table:
             return default
         if not isinstance(value, list) or not value:
             raise self.fail(path, f"must be {expects}", value)
-        return tuple(self._as_vec3(v, f"{path}[{i}]", v) for i, v in enumerate(value))
+        return tuple(self._as_vec3(v, f"{path}[{i}]", v, limit, unit) for i, v in enumerate(value))
 
 
 def _norm(v: Vec3) -> float:
@@ -501,21 +546,22 @@ def _parse_simulation(r: _Reader, doc: dict) -> SimulationSettings:
     dt_raw = t.get("dt", "auto")
     if isinstance(dt_raw, str):
         if dt_raw != "auto":
-            raise r.fail("simulation.dt", 'must be a number > 0 [s] or "auto"', dt_raw)
+            raise r.fail("simulation.dt", 'must be a number in (0, 1] [s] or "auto"', dt_raw)
         dt = None
     else:
         if not _is_number(dt_raw):
             raise r.fail("simulation.dt",
-                         f'must be a number > 0 [s] or "auto", not {_type_name(dt_raw)}', dt_raw)
-        dt = r.number(t, "dt", "simulation.dt", check=_POSITIVE, unit="s")
+                         f'must be a number in (0, 1] [s] or "auto", not {_type_name(dt_raw)}', dt_raw)
+        dt = r.number(t, "dt", "simulation.dt", check=_up_to(1.0), unit="s")
     return SimulationSettings(
         dt=dt,
         dt_fraction=r.number(t, "dt_fraction", "simulation.dt_fraction", 0.2,
-                             _interval(0.0, 1.0, False, True)),
-        duration=r.number(t, "duration", "simulation.duration", check=_POSITIVE, unit="s"),
-        gravity=r.vec3(t, "gravity", "simulation.gravity", (0.0, 0.0, -9.81)),
+                             _interval(MIN_DT_FRACTION, 1.0, True, True)),
+        duration=r.number(t, "duration", "simulation.duration", check=_up_to(MAX_TIME), unit="s"),
+        gravity=r.vec3(t, "gravity", "simulation.gravity", (0.0, 0.0, -9.81), MAX_GRAVITY,
+                       "m/s^2"),
         max_impact_speed=r.number(t, "max_impact_speed", "simulation.max_impact_speed", 3.0,
-                                  _POSITIVE, unit="m/s"),
+                                  _interval(1e-3, MAX_SPEED, True, True), unit="m/s"),
     )
 
 
@@ -538,9 +584,12 @@ def _parse_contact(r: _Reader, doc: dict) -> ContactSettings:
     damping = r.choice(t, "damping", "contact.damping", DAMPING_MODELS, "restitution")
     tangential = r.choice(t, "tangential", "contact.tangential", TANGENTIAL_MODELS, "mindlin")
     rolling = r.choice(t, "rolling", "contact.rolling", ROLLING_MODELS, "none")
-    reduction = r.number(t, "stiffness_reduction", "contact.stiffness_reduction", 1.0, _ge(1.0))
-    k = r.number(t, "linear_stiffness", "contact.linear_stiffness", None, _POSITIVE, "N/m")
-    tc = r.number(t, "collision_duration", "contact.collision_duration", None, _POSITIVE, "s")
+    reduction = r.number(t, "stiffness_reduction", "contact.stiffness_reduction", 1.0,
+                         _interval(1.0, MAX_STIFFNESS_REDUCTION, True, True))
+    k = r.number(t, "linear_stiffness", "contact.linear_stiffness", None,
+                 _interval(1e-6, 1e15, True, True), "N/m")
+    tc = r.number(t, "collision_duration", "contact.collision_duration", None,
+                  _interval(1e-12, 1.0, True, True), "s")
     if normal == "linear":
         if (k is None) == (tc is None):
             given = "both are given" if k is not None else "neither is given"
@@ -573,11 +622,14 @@ def _parse_materials(r: _Reader, doc: dict) -> Tuple[Material, ...]:
             raise r.fail(path, f"must be a table [materials.{name}] with keys "
                                + ", ".join(_MATERIAL_KEYS), m)
         r.check_keys(m, path, _MATERIAL_KEYS)
-        rho = r.number(m, "density", f"{path}.density", check=_POSITIVE, unit="kg/m^3")
-        e = r.number(m, "youngs_modulus", f"{path}.youngs_modulus", check=_POSITIVE, unit="Pa")
+        rho = r.number(m, "density", f"{path}.density",
+                       check=_interval(MIN_DENSITY, MAX_DENSITY, True, True), unit="kg/m^3")
+        e = r.number(m, "youngs_modulus", f"{path}.youngs_modulus",
+                     check=_interval(MIN_MODULUS, MAX_MODULUS, True, True), unit="Pa")
         nu = r.number(m, "poisson_ratio", f"{path}.poisson_ratio",
                       check=_interval(0.0, 0.5, True, False))
-        g = r.number(m, "shear_modulus", f"{path}.shear_modulus", None, _POSITIVE, "Pa")
+        g = r.number(m, "shear_modulus", f"{path}.shear_modulus", None,
+                     _interval(MIN_MODULUS, MAX_MODULUS, True, True), "Pa")
         if g is None:
             g = e / (2.0 * (1.0 + nu))
         out.append(Material(name=name, density=rho, youngs_modulus=e, shear_modulus=g,
@@ -620,9 +672,10 @@ def _parse_interactions(r: _Reader, doc: dict, names: Tuple[str, ...]) -> Tuple[
             materials=key,  # type: ignore[arg-type]
             restitution=r.number(t, "restitution", f"{path}.restitution",
                                  check=_interval(0.0, 1.0, True, True)),
-            friction=r.number(t, "friction", f"{path}.friction", check=_NON_NEGATIVE),
+            friction=r.number(t, "friction", f"{path}.friction",
+                              check=_interval(0.0, MAX_COEFFICIENT, True, True)),
             rolling_friction=r.number(t, "rolling_friction", f"{path}.rolling_friction", 0.0,
-                                      _NON_NEGATIVE),
+                                      _interval(0.0, MAX_COEFFICIENT, True, True)),
         ))
     return tuple(out)
 
@@ -689,7 +742,8 @@ def _parse_particles(r: _Reader, doc: dict, names: Tuple[str, ...],
         else:
             r.check_keys(t, path, _GENERATED_KEYS, what="a generated [[particles]] block")
         material = _material_ref(r, t, f"{path}.material", names)
-        radius = r.number(t, "radius", f"{path}.radius", check=_POSITIVE, unit="m")
+        radius = r.number(t, "radius", f"{path}.radius",
+                          check=_interval(MIN_RADIUS, MAX_LENGTH, True, True), unit="m")
         if explicit:
             positions = r.vec3_list(t, "positions", f"{path}.positions")
             for j, p in enumerate(positions):
@@ -697,8 +751,9 @@ def _parse_particles(r: _Reader, doc: dict, names: Tuple[str, ...],
                     raise r.fail(f"{path}.positions[{j}]",
                                  f"particle centre must lie strictly inside the {dom}", list(p))
             vel = {}
-            for key in ("velocities", "angular_velocities"):
-                v = r.vec3_list(t, key, f"{path}.{key}", None)
+            for key, limit, unit in (("velocities", MAX_SPEED, "m/s"),
+                                     ("angular_velocities", MAX_SPIN, "rad/s")):
+                v = r.vec3_list(t, key, f"{path}.{key}", None, limit, unit)
                 if v is not None and len(v) != len(positions):
                     raise r.fail(f"{path}.{key}", f"has {len(v)} entries; must have one per "
                                  f"position ({len(positions)})")
@@ -707,11 +762,11 @@ def _parse_particles(r: _Reader, doc: dict, names: Tuple[str, ...],
                                      velocities=vel["velocities"],
                                      angular_velocities=vel["angular_velocities"]))
             continue
-        count = r.integer(t, "count", f"{path}.count", check=_ge(1))
+        count = r.integer(t, "count", f"{path}.count", check=_count(MAX_COUNT))
         arrangement = r.choice(t, "arrangement", f"{path}.arrangement", ARRANGEMENTS)
         lo, hi = _parse_region(r, t, path, domain, radius)
-        seed = r.integer(t, "seed", f"{path}.seed", 0, _ge(0))
-        velocity = r.vec3(t, "velocity", f"{path}.velocity", (0.0, 0.0, 0.0))
+        seed = r.integer(t, "seed", f"{path}.seed", 0, _SEED)
+        velocity = r.vec3(t, "velocity", f"{path}.velocity", (0.0, 0.0, 0.0), MAX_SPEED, "m/s")
         out.append(ParticleBlock(material=material, radius=radius, count=count,
                                  arrangement=arrangement, region_lo=lo, region_hi=hi, seed=seed,
                                  velocity=velocity))
@@ -754,17 +809,21 @@ def _parse_inlets(r: _Reader, doc: dict, names: Tuple[str, ...],
         path = f"inlets[{i}]"
         r.check_keys(t, path, _INLET_KEYS, what="[[inlets]]")
         material = _material_ref(r, t, f"{path}.material", names)
-        radius = r.number(t, "radius", f"{path}.radius", check=_POSITIVE, unit="m")
-        count = r.integer(t, "count", f"{path}.count", check=_ge(1))
-        rate = r.number(t, "rate", f"{path}.rate", check=_POSITIVE, unit="particles/s")
+        radius = r.number(t, "radius", f"{path}.radius",
+                          check=_interval(MIN_RADIUS, MAX_LENGTH, True, True), unit="m")
+        count = r.integer(t, "count", f"{path}.count", check=_count(MAX_COUNT))
+        rate = r.number(t, "rate", f"{path}.rate", check=_up_to(1e9), unit="particles/s")
         lo, hi = _parse_region(r, t, path, domain, radius)
         out.append(Inlet(
             material=material, radius=radius, count=count, rate=rate, region_lo=lo,
             region_hi=hi,
-            velocity=r.vec3(t, "velocity", f"{path}.velocity", (0.0, 0.0, 0.0)),
-            seed=r.integer(t, "seed", f"{path}.seed", 0, _ge(0)),
-            start=r.number(t, "start", f"{path}.start", 0.0, _NON_NEGATIVE, unit="s"),
-            interval=r.number(t, "interval", f"{path}.interval", None, _POSITIVE, unit="s")))
+            velocity=r.vec3(t, "velocity", f"{path}.velocity", (0.0, 0.0, 0.0), MAX_SPEED,
+                            "m/s"),
+            seed=r.integer(t, "seed", f"{path}.seed", 0, _SEED),
+            start=r.number(t, "start", f"{path}.start", 0.0,
+                           _interval(0.0, MAX_TIME, True, True), unit="s"),
+            interval=r.number(t, "interval", f"{path}.interval", None, _up_to(MAX_TIME),
+                              unit="s")))
     return tuple(out)
 
 
@@ -814,17 +873,17 @@ def _parse_output(r: _Reader, doc: dict) -> OutputSettings:
     t = r.table(doc, "output", "output", required=True)
     r.check_keys(t, "output", _OUTPUT_KEYS)
     return OutputSettings(
-        interval=r.number(t, "interval", "output.interval", check=_POSITIVE, unit="s"),
+        interval=r.number(t, "interval", "output.interval", check=_up_to(MAX_TIME), unit="s"),
         diagnostics_every=r.integer(t, "diagnostics_every", "output.diagnostics_every", 100,
-                                    _ge(1)),
-        progress_every=r.number(t, "progress_every", "output.progress_every", 2.0, _POSITIVE,
-                                unit="s"),
+                                    _count(10 ** 9)),
+        progress_every=r.number(t, "progress_every", "output.progress_every", 2.0,
+                                _up_to(MAX_TIME), unit="s"),
         formats=_choice_list(r, t, "formats", "output.formats", OUTPUT_FORMATS, ("xdmf",),
                              allow_empty=False),
         extra_fields=_choice_list(r, t, "extra_fields", "output.extra_fields", EXTRA_FIELDS, (),
                                   allow_empty=True),
         checkpoint_interval=r.number(t, "checkpoint_interval", "output.checkpoint_interval",
-                                     None, _POSITIVE, unit="s"),
+                                     None, _up_to(MAX_TIME), unit="s"),
     )
 
 
@@ -856,13 +915,15 @@ def _choice_list(r: _Reader, t: dict, key: str, path: str, allowed: Tuple[str, .
 def _parse_optional_sections(r: _Reader, doc: dict):
     t = r.table(doc, "neighbor", "neighbor", required=False)
     r.check_keys(t, "neighbor", _NEIGHBOR_KEYS)
-    neighbor = NeighborSettings(skin=r.number(t, "skin", "neighbor.skin", None, _POSITIVE, "m"))
+    neighbor = NeighborSettings(skin=r.number(t, "skin", "neighbor.skin", None,
+                                              _up_to(MAX_LENGTH), "m"))
     t = r.table(doc, "decomposition", "decomposition", required=False)
     r.check_keys(t, "decomposition", _DECOMPOSITION_KEYS)
     decomposition = DecompositionSettings(
         axis=r.choice(t, "axis", "decomposition.axis", DECOMPOSITION_AXES, "auto"),
         imbalance_threshold=r.number(t, "imbalance_threshold",
-                                     "decomposition.imbalance_threshold", 1.1, _gt(1.0)),
+                                     "decomposition.imbalance_threshold", 1.1,
+                                     _interval(1.0, MAX_COEFFICIENT, False, True)),
     )
     t = r.table(doc, "stability", "stability", required=False)
     r.check_keys(t, "stability", _STABILITY_KEYS)
@@ -870,10 +931,12 @@ def _parse_optional_sections(r: _Reader, doc: dict):
         max_overlap_ratio=r.number(t, "max_overlap_ratio", "stability.max_overlap_ratio", 0.05,
                                    _interval(0.0, 1.0, False, False)),
         energy_growth=r.number(t, "energy_growth", "stability.energy_growth", 0.05,
-                               _gt(0.0)),
-        max_dt_ratio=r.number(t, "max_dt_ratio", "stability.max_dt_ratio", 3.0, _gt(0.0)),
+                               _up_to(MAX_ENERGY_GROWTH)),
+        max_dt_ratio=r.number(t, "max_dt_ratio", "stability.max_dt_ratio", 3.0,
+                              _up_to(MAX_COEFFICIENT)),
         max_restitution_error=r.number(t, "max_restitution_error",
-                                       "stability.max_restitution_error", 0.1, _gt(0.0)))
+                                       "stability.max_restitution_error", 0.1,
+                                       _up_to(MAX_COEFFICIENT)))
     return neighbor, decomposition, stability
 
 

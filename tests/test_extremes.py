@@ -468,9 +468,9 @@ def test_max_dt_ratio_default_and_value():
 
 
 @pytest.mark.parametrize("value,needle", [
-    ("0", "stability.max_dt_ratio = 0: must be > 0"),
-    ("-1.5", "stability.max_dt_ratio = -1.5: must be > 0"),
-    ('"big"', 'stability.max_dt_ratio = "big": must be a number > 0, not a string'),
+    ("0", "stability.max_dt_ratio = 0: must be in (0, 100]"),
+    ("-1.5", "stability.max_dt_ratio = -1.5: must be in (0, 100]"),
+    ('"big"', 'stability.max_dt_ratio = "big": must be a number in (0, 100], not a string'),
 ])
 def test_max_dt_ratio_invalid(value, needle):
     text = embedded_scene_text("two-spheres").replace(
