@@ -712,6 +712,17 @@ def finalize(rows: list, tol: dict) -> None:
         r["_failed"] = failed
 
 
+def recommend(rows: list):
+    """The setting ``sweep.md`` recommends: the fastest (least scene wall time) of the rows
+    ``finalize`` marked within every tolerance; None when no row is, or none has a wall time
+    (scene part skipped). Equal wall times go to the smaller stiffness reduction, then the
+    smaller dt (the setting closer to the real material and the finer step)."""
+    ok = [r for r in rows if r["within_tolerance"] and not _nan(r["wall_seconds"])]
+    if not ok:
+        return None
+    return min(ok, key=lambda r: (r["wall_seconds"], r["reduction"], r["dt"]))
+
+
 def reference_full(rows: list):
     """The full-model row the speed-ups refer to: the smallest reduction at the paper's 1e-6 s
     if the sweep has it, else its smallest step."""
@@ -867,11 +878,10 @@ def write_markdown(rows: list, path: Path, *, scene, command: str, tol: dict, sh
                       "the scene's stability refer to that only, not to a full run."]
     lines += ["", "Tolerances: " + ", ".join(f"{k} <= {v:g}{' deg' if k == 'angle' else ''}"
                                              for k, v in tol.items()) + ".", ""]
-    ok = [r for r in rows if r["within_tolerance"] and not _nan(r["wall_seconds"])]
+    best = recommend(rows)
     lines.append("## Recommendation")
     lines.append("")
-    if ok:
-        best = min(ok, key=lambda r: r["wall_seconds"])
+    if best is not None:
         lines.append(f"Fastest setting within the tolerances: **reduction {best['reduction']:g}, "
                      f"dt = {best['dt']:.3g} s ({best['dt_fraction']:.3g} t_R)**: "
                      f"{best['wall_seconds']:.1f} s, {_fmt(best['speedup'], '.1f')}x the full "

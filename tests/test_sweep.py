@@ -94,6 +94,108 @@ def test_pareto_front():
     assert sw.pareto_front(pts) == [3, 0, 1, 4]
 
 
+# ------------------------------------------------------------------------------------------
+# tolerance and recommendation on constructed rows
+# ------------------------------------------------------------------------------------------
+
+def make_row(reduction, dt, wall, **kw):
+    """A sweep row as ``sweep`` builds it before ``finalize``: accurate, stable, angle 30 deg."""
+    row = {"reduction": reduction, "dt": dt, "dt_fraction": dt / 5e-6, "wall_seconds": wall,
+           "stable": True, "impacts_stable": True, "restitution_error": 0.001,
+           "max_overlap_ratio_impact": 0.005, "max_overlap_ratio_scene": 0.004,
+           "elastic_energy_error": 0.0005, "tangential_restitution": 0.3,
+           "angle_of_repose": 30.0, "steps_per_contact": 20.0}
+    row.update(kw)
+    return row
+
+
+TOL = {"restitution": 0.01, "overlap": 0.01, "angle": 1.0}
+
+
+def test_tolerance_limits_are_inclusive_and_each_failure_is_named():
+    ok, failed = sw.check_tolerance({**make_row(1, 1e-6, 10), "angle_error": 1.0,
+                                     "max_overlap_ratio": 0.01, "restitution_error": 0.01,
+                                     "tangential_restitution_error": 0.0}, TOL)
+    assert ok and failed == []
+    ok, failed = sw.check_tolerance({**make_row(1, 1e-6, 10), "angle_error": 1.5,
+                                     "max_overlap_ratio": 0.02, "restitution_error": 0.0101,
+                                     "tangential_restitution_error": 0.0}, TOL)
+    assert not ok
+    assert failed == ["restitution 0.0101 > 0.01", "overlap 0.02 > 0.01", "angle 1.5 > 1"]
+
+
+def test_unstable_rows_fail_whatever_their_numbers():
+    base = {"angle_error": 0.0, "max_overlap_ratio": 0.001, "tangential_restitution_error": 0.0}
+    ok, failed = sw.check_tolerance({**make_row(1, 1e-6, 1, stable=False), **base}, TOL)
+    assert not ok and failed == ["scene unstable"]
+    ok, failed = sw.check_tolerance({**make_row(1, 1e-6, 1, impacts_stable=False), **base}, TOL)
+    assert not ok and failed == ["impacts stopped by the monitor"]
+
+
+def test_unmeasured_values():
+    """A NaN criterion fails the row, except an angle that was never measured (no pile)."""
+    base = {"max_overlap_ratio": 0.001, "tangential_restitution_error": 0.0}
+    ok, failed = sw.check_tolerance({**make_row(1, 1e-6, 1, restitution_error=math.nan),
+                                     "angle_error": 0.0, **base}, TOL)
+    assert not ok and failed == ["restitution not measured"]
+    ok, _ = sw.check_tolerance({**make_row(1, 1e-6, 1, angle_of_repose=math.nan),
+                                "angle_error": math.nan, **base}, TOL)
+    assert ok
+    ok, failed = sw.check_tolerance({**make_row(1, 1e-6, 1), "angle_error": math.nan, **base}, TOL)
+    assert not ok and failed == ["angle not measured"]
+
+
+def test_recommendation_is_the_fastest_row_within_tolerance():
+    rows = [make_row(1, 1e-6, 100.0),                                   # reference
+            make_row(10, 5e-6, 8.0),                                    # within: recommended
+            make_row(10, 1e-5, 4.0, restitution_error=0.5),             # faster, e off by 50 %
+            make_row(100, 2e-5, 2.0, stable=False),                     # fastest, unstable
+            make_row(10, 2e-6, 9.0, angle_of_repose=32.0)]              # angle off by 2 deg
+    sw.finalize(rows, TOL)
+    assert [r["within_tolerance"] for r in rows] == [True, True, False, False, False]
+    best = sw.recommend(rows)
+    assert (best["reduction"], best["dt"]) == (10, 5e-6)
+    assert best["speedup"] == pytest.approx(100.0 / 8.0)
+    assert rows[3]["speedup"] != rows[3]["speedup"]                      # NaN: unstable
+    assert rows[4]["angle_error"] == pytest.approx(2.0)                 # against the reference
+
+
+def test_recommendation_at_a_tighter_tolerance_moves_to_the_finer_step():
+    rows = [make_row(1, 1e-6, 100.0, restitution_error=0.0001),
+            make_row(10, 5e-6, 8.0, restitution_error=0.004),
+            make_row(10, 2e-6, 20.0, restitution_error=0.001)]
+    sw.finalize(rows, TOL)
+    assert sw.recommend(rows)["dt"] == 5e-6
+    sw.finalize(rows, {**TOL, "restitution": 0.002})
+    assert sw.recommend(rows)["dt"] == 2e-6
+    sw.finalize(rows, {**TOL, "restitution": 0.00005})
+    assert sw.recommend(rows) is None
+
+
+def test_recommendation_ties_and_no_scene():
+    rows = [make_row(10, 5e-6, 8.0), make_row(1, 2e-6, 8.0), make_row(1, 1e-6, 8.0)]
+    sw.finalize(rows, TOL)
+    best = sw.recommend(rows)
+    assert (best["reduction"], best["dt"]) == (1, 1e-6)   # equal times: real material, finer step
+    rows = [make_row(1, 1e-6, math.nan), make_row(10, 5e-6, math.nan)]   # --no-scene
+    sw.finalize(rows, TOL)
+    assert all(r["within_tolerance"] for r in rows) and sw.recommend(rows) is None
+
+
+def test_markdown_names_the_recommended_setting(tmp_path):
+    rows = [make_row(1, 1e-6, 100.0), make_row(10, 5e-6, 8.0),
+            make_row(10, 1e-5, 4.0, restitution_error=0.5)]
+    for r in rows:
+        r.update(restitution_error_pp=r["restitution_error"], restitution_error_pw=0.0,
+                 particle_steps_per_second=1e6, reason="")
+    sw.finalize(rows, TOL)
+    scene = parse_scene(SMALL_SCENE, name="small")
+    md = sw.write_markdown(rows, tmp_path / "sweep.md", scene=scene, command="pdem sweep",
+                           tol=TOL, shortened="", notes=[])
+    assert ("Fastest setting within the tolerances: **reduction 10, dt = 5e-06 s (1 t_R)**: "
+            "8.0 s, 12.5x the full model") in md
+
+
 def test_scene_text_with_reduction_round_trips():
     text = sw.scene_text_with_reduction("sandpile", 7)
     a, b = parse_scene(text, name="sandpile"), load_scene("sandpile")
@@ -124,7 +226,33 @@ def test_micro_benchmarks_fine_step(setup):
     assert row["steps_per_contact"] >= 15
     assert 0.005 < row["max_overlap_ratio_impact"] < 0.03          # ~1.4 % at E/10, 3 m/s
     assert abs(row["elastic_energy_error"]) < 0.005
-    assert -1.0 <= row["tangential_restitution"] <= 1.0
+    # oblique impact at 20 deg: Coulomb friction can reverse the contact-point velocity at most
+    # by the full-sliding impulse, beta <= 3.5 mu (1 + e) / tan(theta) - 1 (see below); the
+    # sphere sticks before it leaves (that bound is above 0), so the velocity reverses: beta > 0
+    it = setup["pw"]
+    sliding = 3.5 * it.friction * (1 + row["restitution_pw"]) / math.tan(
+        math.radians(sw.OBLIQUE_ANGLE_DEG)) - 1
+    assert sliding > 0
+    assert 0 < row["tangential_restitution"] < sliding
+
+
+@pytest.mark.parametrize("angle", [45.0, 60.0, 75.0])
+def test_oblique_impact_in_gross_sliding_matches_the_closed_form(setup, angle):
+    """Above tan(theta) = 3.5 mu (1 + e) the sphere slides through the whole contact; the
+    friction impulse is mu (1 + e) m v_n and changes the contact-point velocity
+    u = v_t + R w_y by (1 + m R^2 / I) = 7/2 times that over m, so the tangential restitution
+    beta = -u1 / u0 = 3.5 mu (1 + e) / tan(theta) - 1 (rigid-body impact with Coulomb friction:
+    Walton 1993, in Thornton, Cummins & Cleary 2013, Powder Technol. 233:30-46, Eq. 5;
+    Maw, Barber & Fawcett 1976, Wear 38:101-114, the large-angle limit), e the measured normal
+    restitution."""
+    it = setup["pw"]
+    dt = 0.2 * sw.rayleigh_time(load_scene("sandpile"), 10.0)
+    res = sw.run_impact(sw.impact_scene_text(setup, 10.0, dt, "pw", angle_deg=angle), "pw")
+    assert res["stable"]
+    tan = math.tan(math.radians(angle))
+    assert tan > 3.5 * it.friction * (1 + res["restitution"])
+    beta = 3.5 * it.friction * (1 + res["restitution"]) / tan - 1
+    assert res["tangential"] == pytest.approx(beta, abs=1e-9)
 
 
 def test_micro_benchmarks_paper_step_is_flagged(setup):
@@ -155,7 +283,29 @@ def test_sweep_command_outputs(tmp_path):
         assert col in rows[0], col
     assert [float(r["reduction"]) for r in rows] == [1, 1, 10, 10]
     assert float(rows[0]["dt_fraction"]) == pytest.approx(0.2)
-    assert all(r["stable"] in ("true", "false") for r in rows)
+    # The scene part is free fall: the lowest spheres start h above the floor and reach it after
+    # sqrt(2 h / g), beyond the 2 ms run, and no two spheres touch, so no contact ever forms and
+    # every scene run is stable, even at 2 t_R. The impacts at max_impact_speed (1 m/s) are
+    # not stopped either, but 2 t_R resolves them with 2-3 steps and the restitution is off
+    # by more than the 1 % tolerance.
+    from pdem.generate import build_particles
+    p = build_particles(parse_scene(SMALL_SCENE))
+    h = float((p["position"][:, 2] - p["radius"]).min())
+    assert h > 0 and math.sqrt(2 * h / 9.81) > 0.002
+    assert [r["stable"] for r in rows] == ["true"] * 4
+    assert [r["scene_steps"] != "0" for r in rows] == [True] * 4
+    assert [r["impacts_stable"] for r in rows] == ["true"] * 4
+    assert [float(r["restitution_error"]) < 0.005 for r in rows] == [True, False, True, False]
+    assert [float(r["restitution_error"]) > 0.01 for r in rows] == [False, True, False, True]
+    assert [r["within_tolerance"] for r in rows] == ["true", "false", "true", "false"]
+    # steps in contact: Hertz's duration of a head-on alumina impact at 1 m/s (the shorter of
+    # the pp and pw ones), t_H = 2.87 (M*^2 / (R* E*^2 v))^(1/5) (Johnson 1985, Eq. 11.24),
+    # over dt, to within a step (the contact starts at some phase of a step)
+    m = 4 / 3 * math.pi * 0.003 ** 3 * 4000.0
+    for r in rows:
+        e_star = 380e9 / float(r["reduction"]) / (2 * (1 - 0.23 ** 2))   # two alumina spheres
+        t_h = 2.87 * ((m / 2) ** 2 / (0.0015 * e_star ** 2 * 1.0)) ** 0.2  # M* = m/2, R* = R/2
+        assert abs(int(r["steps_per_contact"]) - t_h / float(r["dt"])) <= 1, (r, t_h)
     assert float(rows[0]["restitution_error"]) < 0.01
     assert float(rows[0]["wall_seconds"]) > 0
     png = (tmp_path / "sw" / "sweep.png").read_bytes()
