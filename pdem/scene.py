@@ -371,6 +371,7 @@ MAX_SPEED = 1e3           # m/s: velocities, max_impact_speed
 MAX_SPIN = 1e6            # rad/s: angular velocities
 MAX_GRAVITY = 1e4         # m/s^2 per component (1000 g)
 MAX_TIME = 1e6            # s: duration, intervals, start times
+MAX_WALL_TIME = 1e9       # wall s between progress lines (1e9: none, as scripts/bench.py uses)
 MIN_RADIUS = 1e-7         # m: 0.1 um
 MIN_MODULUS, MAX_MODULUS = 1e3, 1e13        # Pa: soft gels to 10x diamond
 MIN_DENSITY, MAX_DENSITY = 1.0, 1e5          # kg/m^3
@@ -877,7 +878,7 @@ def _parse_output(r: _Reader, doc: dict) -> OutputSettings:
         diagnostics_every=r.integer(t, "diagnostics_every", "output.diagnostics_every", 100,
                                     _count(10 ** 9)),
         progress_every=r.number(t, "progress_every", "output.progress_every", 2.0,
-                                _up_to(MAX_TIME), unit="s"),
+                                _up_to(MAX_WALL_TIME), unit="s"),
         formats=_choice_list(r, t, "formats", "output.formats", OUTPUT_FORMATS, ("xdmf",),
                              allow_empty=False),
         extra_fields=_choice_list(r, t, "extra_fields", "output.extra_fields", EXTRA_FIELDS, (),

@@ -53,7 +53,7 @@ stops with the command to run) on the same bed instead: the bed is written as a 
 coefficients from ``lammps_hertz_coefficients``), launches alternate pdem, LIGGGHTS, LAMMPS,
 pdem, ... (``--rounds`` pairs) per rank count, the other codes are timed from their ``Loop time``
 lines, and after the warm-up and at the last step their KE and contact counts are compared with
-pdem's diagnostics (``--contact-tol``, ``--ke-factor``). They link Open MPI, so they always run
+pdem's diagnostics (``--contact-tol``, ``--wall-tol``, ``--speed-tol``, ``--speed-floor``; see ``vs_check``). They link Open MPI, so they always run
 under ``mpirun.openmpi -np R`` (never the venv's MPICH ``mpiexec``). ``--update-benchmarks``
 then rewrites the "pdem vs LIGGGHTS and LAMMPS" block of BENCHMARKS.md.
 
@@ -908,20 +908,44 @@ def vs_physics_table(rows: list[dict]) -> str:
     return "\n".join(out)
 
 
-def vs_check(rows: list[dict], contact_tol: float, ke_factor: float) -> list[str]:
-    """The stated tolerances: pair contacts within contact_tol (fraction) of pdem's, total KE
-    within a factor ke_factor of pdem's, at both compared steps. Returns the failures."""
+def rms_speed(ke: float, n: int, mass: float) -> float:
+    """Energy-equivalent rms speed sqrt(2 KE / (N m)) [m/s] of N spheres of mass m [kg] with
+    total kinetic energy KE [J] (translation plus rotation)."""
+    return math.sqrt(max(ke, 0.0) * 2.0 / (n * mass))
+
+
+def vs_check(rows: list[dict], contact_tol: float, speed_tol: float, speed_floor: float,
+             wall_tol: float, mass: float) -> list[str]:
+    """The stated tolerances, at both compared steps; returns the failures.
+
+    Pair contacts within ``contact_tol`` (fraction) of pdem's, and wall contacts of the final
+    dump within ``wall_tol``: a wrong contact law, radius or wall position moves thousands of
+    contacts, while the codes' round-off and neighbour-list differences in a bed at rest move a
+    few (measured: pairs within 0.07 %, walls within 7 of 1436). Kinetic energy as the bed's
+    rms speed sqrt(2 KE / (N m)) (``rms_speed``): within ``speed_tol`` (fraction) of pdem's
+    plus ``speed_floor`` [m/s]. A bed in motion must agree in speed to a few per cent; a bed at
+    rest carries only a residual jiggle (rms speeds 0.02-0.35 mm/s in the beds benchmarked)
+    that the codes' different dashpots damp differently (the total KE of the N = 4000 bed
+    differs by up to 5x, i.e. 0.07 mm/s), which the floor absorbs. A factor on the KE itself
+    cannot tell the two apart."""
     bad = []
     for r in rows:
+        n = r["size"]
         for when in ("warmup", "last"):
+            where = f"N = {n} {r['code']} step {r[f'{when}_step']}"
             cp, co = r[f"pdem_contacts_{when}"], r[f"other_contacts_{when}"]
-            kp, ko = r[f"pdem_ke_{when}"], r[f"other_ke_{when}"]
             if abs(co - cp) > contact_tol * cp:
-                bad.append(f"N = {r['size']} {r['code']} step {r[f'{when}_step']}: contacts "
-                           f"{co:.0f} vs pdem {cp:.0f} (> {100 * contact_tol:g} %)")
-            if not (kp / ke_factor <= ko <= kp * ke_factor):
-                bad.append(f"N = {r['size']} {r['code']} step {r[f'{when}_step']}: KE {ko:.3e} "
-                           f"vs pdem {kp:.3e} J (not within x{ke_factor:g})")
+                bad.append(f"{where}: pair contacts {co:.0f} vs pdem {cp:.0f} "
+                           f"(> {100 * contact_tol:g} %)")
+            vp, vo = (rms_speed(r[f"{c}_ke_{when}"], n, mass) for c in ("pdem", "other"))
+            if abs(vo - vp) > speed_tol * vp + speed_floor:
+                bad.append(f"{where}: rms speed {vo:.3g} vs pdem {vp:.3g} m/s (KE "
+                           f"{r[f'other_ke_{when}']:.3e} vs {r[f'pdem_ke_{when}']:.3e} J; more "
+                           f"than {100 * speed_tol:g} % + {speed_floor:g} m/s apart)")
+        wp, wo = r["pdem_wall_last"], r["other_dump"]["wall_contacts"]
+        if abs(wo - wp) > wall_tol * wp:
+            bad.append(f"N = {n} {r['code']} step {r['last_step']}: wall contacts {wo} vs pdem "
+                       f"{wp} (> {100 * wall_tol:g} %)")
     return bad
 
 
@@ -979,7 +1003,8 @@ def driver_vs(args) -> int:
                     series.setdefault((code, n, ranks), []).append({"pdem": pd, "other": other})
     rows = vs_ratio_rows(series)
     phys = vs_physics_rows(series)
-    bad = vs_check(phys, args.contact_tol, args.ke_factor)
+    bad = vs_check(phys, args.contact_tol, args.speed_tol, args.speed_floor, args.wall_tol,
+                   model_constants()["mass"])
     command = "python scripts/bench.py " + shlex.join(sys.argv[1:])
     print()
     print(vs_table(rows))
@@ -1028,8 +1053,10 @@ def render_vs(rows, phys, bad, info, versions, command, args) -> str:
              "`compute contact/atom` sum / 2; wall contacts of the other code recounted from its "
              "final dump, distance to a plane < R):", "",
              vs_physics_table(phys), "",
-             f"Stated tolerance: pair contacts within {100 * args.contact_tol:g} % of pdem's and "
-             f"total KE within a factor {args.ke_factor:g} of pdem's, at both steps: "
+             f"Stated tolerance: pair contacts within {100 * args.contact_tol:g} % of pdem's, "
+             f"wall contacts within {100 * args.wall_tol:g} %, and the rms speed sqrt(2 KE / "
+             f"(N m)) within {100 * args.speed_tol:g} % + {args.speed_floor:g} m/s of pdem's, "
+             "at both steps: "
              + ("**met**." if not bad else "**not met**: " + "; ".join(bad) + "."), "",
              "LAMMPS coefficients (`pair_style gran/hertz/history Kn Kt gamma_n gamma_t xmu 1 "
              "limit_damping`, `fix wall/gran hertz/history ...`): Kn = 4/3 E*, Kt = 8 G* (exact "
@@ -1426,10 +1453,16 @@ def main(argv=None) -> int:
     p.add_argument("--install", action="store_true",
                    help="--vs: install missing LIGGGHTS/LAMMPS from Debian's packages (apt-get) "
                         "without asking")
-    p.add_argument("--contact-tol", type=float, default=0.03,
+    p.add_argument("--contact-tol", type=float, default=0.005,
                    help="--vs: pair contacts must agree with pdem's within this fraction")
-    p.add_argument("--ke-factor", type=float, default=10.0,
-                   help="--vs: total KE must be within this factor of pdem's")
+    p.add_argument("--wall-tol", type=float, default=0.01,
+                   help="--vs: wall contacts must agree with pdem's within this fraction")
+    p.add_argument("--speed-tol", type=float, default=0.05,
+                   help="--vs: the rms speed sqrt(2 KE / (N m)) must agree with pdem's within "
+                        "this fraction plus --speed-floor")
+    p.add_argument("--speed-floor", type=float, default=1e-4,
+                   help="--vs: m/s; residual motion of a bed at rest that the codes' dashpots "
+                        "damp differently")
     p.add_argument("--worker", choices=("settle", "time", "probe"), help=argparse.SUPPRESS)
     p.add_argument("--size", type=int, help=argparse.SUPPRESS)
     args = p.parse_args(argv)

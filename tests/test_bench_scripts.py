@@ -152,3 +152,75 @@ def test_missing_codes_are_installed_only_when_agreed():
                for c in calls)
     calls.clear()
     assert bench.ensure_codes(codes, True, None, which, run) == [] and calls == []  # present now
+
+
+# ------------------------------------------------------------------------------------------
+# the --vs physics check on synthetic rows
+# ------------------------------------------------------------------------------------------
+
+# (N, code, KE pdem / other after the warm-up and at the last step, pair contacts pdem / other
+# at both, wall contacts pdem / other): the run recorded in BENCHMARKS.md
+RECORDED = [
+    (4000, "liggghts", (2.800e-09, 2.715e-09), (2.380e-10, 3.336e-10), (9431, 9428), (9444, 9437), (1436, 1438)),
+    (4000, "lammps", (2.800e-09, 1.455e-08), (2.380e-10, 5.479e-10), (9431, 9424), (9444, 9440), (1436, 1429)),
+    (32000, "liggghts", (5.287e-08, 5.347e-08), (4.737e-07, 4.733e-07), (80922, 80922), (80950, 80948), (5721, 5720)),
+    (32000, "lammps", (5.287e-08, 6.700e-08), (4.737e-07, 5.132e-07), (80922, 80910), (80950, 80912), (5721, 5719)),
+    (128000, "liggghts", (3.560e-06, 3.563e-06), (1.017e-05, 1.016e-05), (332427, 332449), (332548, 332566), (13694, 13696)),
+    (128000, "lammps", (3.560e-06, 3.590e-06), (1.017e-05, 1.020e-05), (332427, 332384), (332548, 332456), (13694, 13695)),
+]
+MASS = 4.0 / 3.0 * math.pi * 0.003 ** 3 * 4000.0
+
+
+def vs_row(n, code, ke_w, ke_l, c_w, c_l, walls):
+    return {"size": n, "code": code, "warmup_step": 500, "last_step": 2000,
+            "pdem_ke_warmup": ke_w[0], "other_ke_warmup": ke_w[1],
+            "pdem_ke_last": ke_l[0], "other_ke_last": ke_l[1],
+            "pdem_contacts_warmup": c_w[0], "other_contacts_warmup": c_w[1],
+            "pdem_contacts_last": c_l[0], "other_contacts_last": c_l[1],
+            "pdem_wall_last": walls[0], "other_dump": {"wall_contacts": walls[1]}}
+
+
+def check(rows):
+    return bench.vs_check(rows, 0.005, 0.05, 1e-4, 0.01, MASS)
+
+
+def test_rms_speed():
+    assert bench.rms_speed(0.5 * MASS * 4.0 * 10, 10, MASS) == pytest.approx(2.0)
+
+
+def test_vs_check_passes_the_recorded_comparison():
+    assert check([vs_row(*r) for r in RECORDED]) == []
+
+
+def test_vs_check_catches_what_a_factor_of_ten_let_through():
+    # a bed in motion (rms speed 0.1 m/s): KE off by 25 % (speed by 12 %) and by 5x
+    ke = 0.5 * 4000 * MASS * 0.1 ** 2
+    for factor in (1.25, 5.0):
+        bad = check([vs_row(4000, "lammps", (ke, ke), (ke, factor * ke), (9431, 9431),
+                            (9444, 9444), (1436, 1436))])
+        assert len(bad) == 1 and "rms speed" in bad[0] and "step 2000" in bad[0], bad
+    # the same 5 % in speed passes (KE x 1.1025)
+    assert check([vs_row(4000, "lammps", (ke, ke), (ke, 1.049 ** 2 * ke), (9431, 9431),
+                         (9444, 9444), (1436, 1436))]) == []
+
+
+def test_vs_check_at_rest_tolerates_the_residual_jiggle_only():
+    # a bed at rest: 0.05 mm/s vs 0.12 mm/s passes (the floor), 0.05 vs 0.2 mm/s does not
+    ke = lambda v: 0.5 * 4000 * MASS * v ** 2
+    ok = vs_row(4000, "lammps", (ke(5e-5), ke(1.2e-4)), (ke(5e-5), ke(5e-5)), (9431, 9431),
+                (9444, 9444), (1436, 1436))
+    assert check([ok]) == []
+    bad = check([{**ok, "other_ke_warmup": ke(2e-4)}])
+    assert len(bad) == 1 and "step 500: rms speed" in bad[0], bad
+
+
+def test_vs_check_contacts():
+    base = dict(ke_w=(1e-8, 1e-8), ke_l=(1e-8, 1e-8))
+    assert check([vs_row(4000, "liggghts", **base, c_w=(10000, 10049), c_l=(10000, 9951),
+                         walls=(1000, 1010))]) == []
+    bad = check([vs_row(4000, "liggghts", **base, c_w=(10000, 10051), c_l=(10000, 9900),
+                        walls=(1000, 1011))])
+    assert len(bad) == 3
+    assert "step 500: pair contacts 10051 vs pdem 10000 (> 0.5 %)" in bad[0]
+    assert "step 2000: pair contacts 9900" in bad[1]
+    assert "wall contacts 1011 vs pdem 1000 (> 1 %)" in bad[2]

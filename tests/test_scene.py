@@ -388,7 +388,7 @@ BAD = {
     "negative dt": (_set(("simulation", "dt"), -1e-5), ["simulation.dt = -1e-05: must be in (0, 1] [s]"]),
     "zero interval": (_set(("output", "interval"), 0.0), ["output.interval = 0.0: must be in (0, 1e+06] [s]"]),
     "zero progress": (_set(("output", "progress_every"), 0), ["output.progress_every = 0",
-                                                               "must be in (0, 1e+06] [s]"]),
+                                                               "must be in (0, 1e+09] [s]"]),
     "zero impact speed": (_set(("simulation", "max_impact_speed"), 0.0),
                           ["simulation.max_impact_speed = 0.0: must be in [0.001, 1000] [m/s]"]),
     "dt_fraction 0": (_set(("simulation", "dt_fraction"), 0.0),
