@@ -49,9 +49,13 @@ def test_bit_identical_to_serial(serial, ranks, tmp_path):
     assert par["rebuilds"] > 100
     uniform = np.linspace(par["cuts"][0], par["cuts"][-1], ranks + 1)
     assert not np.allclose(par["cuts"], uniform), "the load balancer never moved the cuts"
-    for key in ("id", "position", "v", "omega", "radius", "mass", "type", "pair_ids",
-                "pair_springs", "wall_springs"):
+    # f and torque: the forces and torques of the last step, gathered by id like the rest
+    for key in ("id", "position", "v", "omega", "f", "torque", "radius", "mass", "type",
+                "pair_ids", "pair_springs", "wall_springs"):
         assert np.array_equal(serial[key], par[key]), f"{key} differs on {ranks} ranks"
+    # the forces are a real comparison only if most spheres are in contact or hit by gravity
+    assert np.count_nonzero(np.any(serial["f"] != 0, axis=1)) == len(serial["id"])
+    assert np.count_nonzero(np.any(serial["torque"] != 0, axis=1)) > 200
 
 
 def test_cli_two_ranks_writes_the_same_frames_as_serial(tmp_path):
