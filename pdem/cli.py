@@ -215,8 +215,9 @@ def _cmd_run(args, out, comm) -> int:
     # hard ceiling on dt ([stability] max_dt_ratio x t_Rayleigh), lifted only by --force
     _ceiling = scene.stability.max_dt_ratio
     _ratio = sim.timestep.dt / sim.timestep.rayleigh
-    # floor: below MIN_DT_FRACTION x t_Rayleigh one contact takes thousands of steps (a Hertz
-    # impact lasts a few t_Rayleigh), beyond the start-up impact check's step budget
+    # floor: a Hertz impact lasts a few t_Rayleigh, so below MIN_DT_FRACTION x t_Rayleigh it
+    # takes thousands of steps; much further down the start-up impact check exhausts its step
+    # budget (pdem.sweep.run_impact) after minutes and the run itself would crawl
     from .scene import MIN_DT_FRACTION
     if _ratio < MIN_DT_FRACTION:
         raise UsageError(f"dt = {sim.timestep.dt:.3g} s is {_ratio:.3g} x the Rayleigh time "
