@@ -813,7 +813,8 @@ def _parse_inlets(r: _Reader, doc: dict, names: Tuple[str, ...],
         radius = r.number(t, "radius", f"{path}.radius",
                           check=_interval(MIN_RADIUS, MAX_LENGTH, True, True), unit="m")
         count = r.integer(t, "count", f"{path}.count", check=_count(MAX_COUNT))
-        rate = r.number(t, "rate", f"{path}.rate", check=_up_to(1e9), unit="particles/s")
+        rate = r.number(t, "rate", f"{path}.rate", check=_interval(1e-6, 1e9, True, True),
+                        unit="particles/s")
         lo, hi = _parse_region(r, t, path, domain, radius)
         out.append(Inlet(
             material=material, radius=radius, count=count, rate=rate, region_lo=lo,
@@ -823,8 +824,8 @@ def _parse_inlets(r: _Reader, doc: dict, names: Tuple[str, ...],
             seed=r.integer(t, "seed", f"{path}.seed", 0, _SEED),
             start=r.number(t, "start", f"{path}.start", 0.0,
                            _interval(0.0, MAX_TIME, True, True), unit="s"),
-            interval=r.number(t, "interval", f"{path}.interval", None, _up_to(MAX_TIME),
-                              unit="s")))
+            interval=r.number(t, "interval", f"{path}.interval", None,
+                              _interval(1e-9, MAX_TIME, True, True), unit="s")))
     return tuple(out)
 
 

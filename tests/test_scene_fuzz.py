@@ -86,6 +86,7 @@ def _site(line_text: str) -> int:
 @example(mutation=("value", _site("stiffness_reduction"), "1e308"))
 @example(mutation=("value", _site("interval = 0.05"), "1e308"))
 @example(mutation=("value", _site("dt = 5e-6"), "1e-308"))
+@example(mutation=("value", _site("rate = 2000.0"), "1e-308"))   # was OverflowError
 def test_mutated_scene_never_ends_in_an_internal_error(mutation, capsys):
     text = mutate(*mutation)
     with tempfile.TemporaryDirectory() as tmp:
