@@ -174,32 +174,20 @@ def _cmd_run(args, out, comm) -> int:
             raise UsageError(f"--dt = {args.dt:g} s differs from the checkpoint's dt = "
                              f"{ck.state['dt']!r} s; a continuation must keep the time step "
                              "(leave --dt out)")
+    # the time step is checked as the simulation is built (pdem.impactcheck: max_dt_ratio
+    # ceiling and every contact pair's impact); a refusal is a SceneError (exit 2)
+    from .impactcheck import format_rows
     sim = Simulation(scene, comm, dt=args.dt, log=say,
-                     restart=ck.state if ck is not None else None)
+                     restart=ck.state if ck is not None else None,
+                     force=getattr(args, "force", False))
     if ck is not None:
         try:
             restore_insertion(sim, ck.state)
         except CheckpointError as exc:
             raise UsageError(f"cannot restart: {args.restart}: {exc}") from None
     setup = time.perf_counter() - t0
-    # hard ceiling on dt ([stability] max_dt_ratio x t_Rayleigh), lifted only by --force
-    _ceiling = scene.stability.max_dt_ratio
-    _ratio = sim.timestep.dt / sim.timestep.rayleigh
-    if _ratio > _ceiling and not getattr(args, "force", False):
-        raise UsageError(f"dt = {sim.timestep.dt:.3g} s is {_ratio:.2f} x the Rayleigh time "
-                         f"{sim.timestep.rayleigh:.3g} s, above the ceiling stability.max_dt_ratio = "
-                         f"{_ceiling:g}; pass --force to run it anyway, or choose dt <= "
-                         f"{_ceiling * sim.timestep.rayleigh:.3g} s")
-    # start-up impact check (pdem.impactcheck): what this dt does to one collision
-    from .impactcheck import format_rows, impact_check
-    impacts = impact_check(scene, sim.timestep.dt)
-    limit = scene.stability.max_restitution_error
-    bad = [r for r in impacts if not r["error"] <= limit]
-    if bad and not getattr(args, "force", False):
-        raise UsageError(
-            f"dt = {sim.timestep.dt:.3g} s mis-resolves a {impacts[0]['speed']:g} m/s impact: "
-            f"{format_rows(bad)}; the limit is stability.max_restitution_error = {limit:g}. "
-            "Use a smaller dt (python -m pdem sweep shows the trade) or pass --force")
+    impacts = sim.impact_rows
+    bad = [r for r in impacts if not r["passed"]]
     ts = sim.timestep
     if args.steps is not None:
         n_steps = args.steps
@@ -232,7 +220,8 @@ def _cmd_run(args, out, comm) -> int:
         f"({ts.geometric:.3e} s)")
     if impacts:
         say(f"  impact check at {impacts[0]['speed']:g} m/s: {format_rows(impacts)}"
-            + ("  (over the limit: running because of --force)" if bad else ""))
+            + (f"  ({len(bad)} pair(s) over the limits: running because of --force)"
+               if bad else ""))
     for w in ts.warnings():
         say(f"  warning: {w}")
     say(f"  {n_steps} steps to t = {(sim.step + n_steps) * ts.dt:.4g} s; output in {out_dir}; "

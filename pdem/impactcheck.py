@@ -1,65 +1,324 @@
-"""Start-up impact check: measure what the chosen time step does to one collision before a run.
+"""Start-up check of the time step: what the chosen dt does to every collision the scene can have.
 
-Before a run, pdem simulates, at the run's dt and stiffness, a head-on particle-particle impact
-and a normal particle-wall impact (each with the contact starting at three places within a step;
-the worst counts) of the scene's first particle kind at the scene's
-``max_impact_speed``, and compares the measured restitution with the requested one
-(micro-benchmarks of pdem.sweep). Velocity Verlet with only a few steps per contact can damp
-a collision wrongly or even create energy (at 1.9 t_Rayleigh, e = 0.98 comes back as 1.5 at
-3 m/s) without any overlap or energy alarm firing in a large scene; this check catches that
-before the run, in milliseconds. A relative restitution error above
-``[stability] max_restitution_error`` (default 0.1) refuses the run unless ``--force`` is given.
+Every :class:`pdem.simulation.Simulation` runs :func:`check_time_step` when it is built (so
+``pdem run``, library runs, in-process sweeps and studies all go through it), before anything
+else is set up:
+
+1. a step above ``[stability] max_dt_ratio`` Rayleigh times is refused;
+2. for every pair that can touch, one head-on impact at ``simulation.max_impact_speed`` is
+   simulated through pdem itself (the micro-benchmark of :mod:`pdem.sweep`: same kernels, the
+   run's dt, stiffness reduction and contact model, including the rolling model and the pair's
+   rolling friction):
+
+   * particle-particle: every two particle kinds (material, radius) of the ``[[particles]]``
+     blocks and ``[[inlets]]`` that have an ``[[interactions]]`` entry (a kind with itself only
+     when the scene can hold two of it), the centre of mass at rest;
+   * particle-wall: every particle kind against every wall material, normal to a plane.
+
+   Each impact is started at :data:`CHECK_PHASES` places of contact onset within a step (at a
+   few steps per contact the result depends on it); the worst counts. A pair fails when
+
+   * its restitution is off by more than ``[stability] max_restitution_error`` (default 0.1,
+     relative) from the contact model's restitution in the limit dt -> 0 (the requested e for
+     ``damping = "restitution"``; ``restitution_of_damping`` of the model's damping ratio for
+     ``"paper"``; 1 for ``"none"``), or
+   * it leaves with more kinetic energy than it brought, by more than ``[stability]
+     max_energy_gain`` (default 1e-3) of it: a passive contact only dissipates, so any larger
+     gain is energy created by the integrator (e = 0.98 on a glass wall at 2 t_Rayleigh comes back
+     as 1.015, within the 10 % restitution limit but 3 % energy created), or
+   * it cannot be simulated (non-finite state, no separation).
+
+A refusal raises :class:`TimeStepError`, a :class:`pdem.scene.SceneError` (``pdem run``: exit
+2), naming each failing pair, its error, the largest step at which that pair passes and the
+largest step at which every pair passes (found by bisection on dt with the same impacts; the
+number printed is exactly the one checked). ``pdem run --force`` / ``Simulation(...,
+force=True)`` runs anyway (the measured rows are still reported).
+
+Why: velocity Verlet with a few steps per contact mis-damps collisions or creates energy
+(at 1.9 t_Rayleigh, e = 0.98 comes back as 1.5 at 3 m/s; e = 0.5 at 2 t_R as 0.8; e = 0.1 at
+0.5 t_R as 0.066) without any overlap or energy alarm of a large scene firing.
+
+Cost: each distinct (pair, contact settings, speed, dt) is measured once per process and
+cached; on the default sandpile (one particle kind, one wall material) the check is 10 micro-
+impacts of about 10 steps each.
 """
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import Optional
+
+from .scene import Interaction, Material, SceneError
+
+# Onset of contact within a step, as the fraction of a step of travel beyond 2 steps at which
+# the surfaces start apart (pdem.sweep.impact_scene_text); five evenly spaced places.
+CHECK_PHASES = (0.0, 0.2, 0.4, 0.6, 0.8)
+
+# The default of [stability] max_energy_gain (pdem.scene), the kinetic energy a passive contact
+# may appear to gain, as a fraction of what it brought: the elastic limit (e = 1) leaves
+# velocity Verlet an energy error of either sign that shrinks with the steps per contact;
+# measured on the sandpile's alumina at reduction 10, 3 m/s, e = 1, worst of three phases:
+# |gain| <= 1.4e-4 at 0.2 t_Rayleigh, 5e-4 at 0.5 t_R, 4.7e-3 at 0.95 t_R. 1e-3 accepts the
+# integration error of a resolved elastic contact and refuses a contact that comes back with
+# more energy than that.
+BISECTION_RATIO = 1.02     # the suggested step is within 2 % of the largest passing one
+SEARCH_FLOOR = 1e-3        # give up looking below 1e-3 of the refused step
+
+_CACHE: dict = {}
 
 
-def impact_check(scene, dt: float) -> list[dict]:
-    """Rows {kind, requested, measured, error, steps, stable, reason} for pp and pw impacts.
+class TimeStepError(SceneError):
+    """The time step is refused at start-up (exit 2). ``rows``: the failing pairs (dicts of
+    :func:`impact_check`), ``suggested_dt``: the largest step [s] at which every pair passes
+    the check (None when none was found)."""
 
-    Empty when the scene has no particle kind or no interaction to test."""
-    from .sweep import PHASES, SweepError, benchmark_setup, impact_scene_text, run_impact
+    def __init__(self, message: str, rows: list, suggested_dt: Optional[float]):
+        super().__init__(message)
+        self.rows = rows
+        self.suggested_dt = suggested_dt
 
-    try:
-        setup = benchmark_setup(scene)
-    except SweepError:
-        return []
+
+@dataclass(frozen=True)
+class ContactPair:
+    """One kind of contact: sphere (material_a, radius_a) against sphere (material_b, radius_b)
+    or, with ``radius_b = None``, against a wall of material_b."""
+    material_a: Material
+    radius_a: float
+    material_b: Material
+    radius_b: Optional[float]
+    interaction: Interaction
+
+    @property
+    def kind(self) -> str:
+        return "pw" if self.radius_b is None else "pp"
+
+    @property
+    def label(self) -> str:
+        a = f"{self.material_a.name} (R = {self.radius_a:.4g} m)"
+        if self.radius_b is None:
+            return f"particle-wall {a} on {self.material_b.name} wall"
+        return f"particle-particle {a} - {self.material_b.name} (R = {self.radius_b:.4g} m)"
+
+
+def contact_pairs(scene) -> list:
+    """Every :class:`ContactPair` the scene can produce (see the module docstring)."""
+    mats = {m.name: m for m in scene.materials}
+    inter = {it.materials: it for it in scene.interactions}
+    counts: dict = {}
+    for b in scene.particles:
+        n = len(b.positions) if b.positions is not None else b.count
+        counts[(b.material, float(b.radius))] = counts.get((b.material, float(b.radius)), 0) + n
+    for i in getattr(scene, "inlets", ()):
+        counts[(i.material, float(i.radius))] = counts.get((i.material, float(i.radius)), 0) + i.count
+    kinds = sorted(counts)
+    pairs = []
+    for a, (ma, ra) in enumerate(kinds):
+        for mb, rb in kinds[a:]:
+            if (mb, rb) == (ma, ra) and counts[(ma, ra)] < 2:
+                continue            # a single sphere of its kind never meets itself
+            it = inter.get(tuple(sorted((ma, mb))))
+            if it is not None:
+                pairs.append(ContactPair(mats[ma], ra, mats[mb], rb, it))
+    wall_materials = list(dict.fromkeys(w.material for w in scene.walls))
+    for ma, ra in kinds:
+        for mw in wall_materials:
+            it = inter.get(tuple(sorted((ma, mw))))
+            if it is not None:
+                pairs.append(ContactPair(mats[ma], ra, mats[mw], None, it))
+    return pairs
+
+
+def model_restitution(contact, requested: float) -> float:
+    """The restitution the contact model gives in the limit dt -> 0 for a requested e
+    (pdem.contact.damping: exact for ``"restitution"``, the clipped law's value for ``"paper"``,
+    1 for ``"none"``)."""
+    if contact.damping == "restitution":
+        return requested
+    from .contact.damping import damping_ratio, restitution_of_damping
+    return restitution_of_damping(damping_ratio(contact.damping, contact.normal, requested),
+                                  contact.normal)
+
+
+def _setup(scene, pair: ContactPair) -> dict:
+    pp = pair.kind == "pp"
+    return {"material": pair.material_a, "radius": pair.radius_a,
+            "material_b": pair.material_b if pp else None, "radius_b": pair.radius_b,
+            "pp": pair.interaction if pp else None, "pw": None if pp else pair.interaction,
+            "wall_material": None if pp else pair.material_b,
+            "speed": float(scene.simulation.max_impact_speed), "contact": scene.contact,
+            "stability": scene.stability}
+
+
+def measure_pair(scene, pair: ContactPair, dt: float) -> dict:
+    """The pair's impact at step dt, worst of :data:`CHECK_PHASES` (cached). Row keys: pair,
+    kind, requested, target, measured, error, energy_gain, steps, stable, reason, speed."""
+    from .sweep import impact_scene_text, run_impact
+    key = (pair, scene.contact, float(scene.simulation.max_impact_speed), float(dt))
+    hit = _CACHE.get(key)
+    if hit is not None:
+        return dict(hit)
+    setup = _setup(scene, pair)
+    requested = pair.interaction.restitution
+    target = model_restitution(scene.contact, requested)
+    row = {"pair": pair.label, "kind": "particle-wall" if pair.kind == "pw" else "particle-particle",
+           "requested": requested, "target": target, "measured": math.nan, "error": 0.0,
+           "energy_gain": -math.inf, "steps": None, "stable": True, "reason": "",
+           "speed": setup["speed"]}
+    for phase in CHECK_PHASES:
+        try:
+            text = impact_scene_text(setup, scene.contact.stiffness_reduction, dt, pair.kind,
+                                     phase=phase, monitor=False)
+            res = run_impact(text, pair.kind)
+        except Exception as exc:  # noqa: BLE001 - a step this bad can break the micro-run itself
+            res = {"restitution": math.nan, "steps": 0, "stable": False, "energy_ratio": math.nan,
+                   "reason": f"the impact could not be simulated ({type(exc).__name__}: {exc})"}
+        e = res["restitution"]
+        if not res["stable"] or not math.isfinite(e):
+            row.update(stable=False, error=math.inf, measured=e,
+                       reason=res["reason"] or "no result")
+            break
+        error = abs(e - target) / target if target > 0 else abs(e)
+        if error >= row["error"]:
+            row["error"], row["measured"] = error, e
+        row["energy_gain"] = max(row["energy_gain"], res["energy_ratio"] - 1.0)
+        row["steps"] = res["steps"] if row["steps"] is None else min(row["steps"], res["steps"])
+    _CACHE[key] = dict(row)
+    return row
+
+
+def passes(row: dict, stability) -> bool:
+    """Whether a row of :func:`measure_pair` is within the scene's [stability] limits."""
+    return (row["stable"] and row["error"] <= stability.max_restitution_error
+            and not row["energy_gain"] > stability.max_energy_gain)
+
+
+def impact_check(scene, dt: float) -> list:
+    """One row (see :func:`measure_pair`, plus ``passed``) per contact pair of the scene."""
     rows = []
-    for kind, label in (("pp", "particle-particle"), ("pw", "particle-wall")):
-        it = setup[kind]
-        if it is None:
-            continue
-        # the error depends on where in a step the contact begins: keep the worst phase
-        worst = None
-        for phase in PHASES:
-            try:
-                res = run_impact(impact_scene_text(setup, scene.contact.stiffness_reduction, dt,
-                                                   kind, phase=phase, monitor=False), kind)
-            except Exception as exc:  # noqa: BLE001 - a step this bad breaks the micro-run itself
-                res = {"restitution": math.nan, "steps": 0, "stable": False,
-                       "reason": f"the impact could not be simulated ({type(exc).__name__}: {exc})"}
-            e = res["restitution"]
-            requested = it.restitution
-            if res["stable"] and not math.isnan(e):
-                error = abs(e - requested) / requested if requested > 0 else abs(e)
-            else:
-                error = math.inf
-            if worst is None or error > worst[0]:
-                worst = (error, e, res)
-        error, e, res = worst
-        rows.append({"kind": label, "requested": requested, "measured": e, "error": error,
-                     "steps": res["steps"], "stable": res["stable"], "reason": res["reason"],
-                     "speed": setup["speed"]})
+    for pair in contact_pairs(scene):
+        row = measure_pair(scene, pair, dt)
+        row["passed"] = passes(row, scene.stability)
+        rows.append(row)
     return rows
 
 
-def format_rows(rows: list[dict]) -> str:
-    parts = []
-    for r in rows:
-        if r["stable"] and not math.isnan(r["measured"]):
-            parts.append(f"{r['kind']} e = {r['measured']:.4g} (requested {r['requested']:g}, "
-                         f"error {r['error']:.1%}, {r['steps']} steps in contact)")
+def _floor_digits(x: float, digits: int = 3) -> float:
+    """x rounded down to ``digits`` significant digits, as the float its decimal text parses to
+    (so that the printed step is exactly the one checked)."""
+    k = math.floor(math.log10(x)) - (digits - 1)
+    mant = math.floor(x / 10.0 ** k)
+    value = float(f"{mant}e{k}")
+    if value > x:                       # floating point: one unit down
+        value = float(f"{mant - 1}e{k}")
+    return value
+
+
+def largest_passing_dt(scene, pair: ContactPair, dt: float) -> Optional[float]:
+    """The largest step below dt (at which the pair fails) at which the pair passes, to within
+    :data:`BISECTION_RATIO`: halving until a step passes, then bisection (geometric) between it
+    and the last failing one. None when nothing down to SEARCH_FLOOR x dt passes."""
+    hi, lo = dt, dt
+    while True:
+        lo *= 0.5
+        if lo < SEARCH_FLOOR * dt:
+            return None
+        if passes(measure_pair(scene, pair, lo), scene.stability):
+            break
+        hi = lo
+    while hi / lo > BISECTION_RATIO:
+        mid = math.sqrt(lo * hi)
+        if passes(measure_pair(scene, pair, mid), scene.stability):
+            lo = mid
         else:
-            parts.append(f"{r['kind']}: failed ({r['reason'] or 'no result'})")
-    return "; ".join(parts)
+            hi = mid
+    return lo
+
+
+def suggest_dt(scene, dt: float, failing: list) -> Optional[float]:
+    """The largest step (3 significant digits, rounded down) below dt at which every pair of
+    the scene passes, starting from the pairs ``failing`` at dt; None if none is found."""
+    pairs = contact_pairs(scene)
+    bad = [p for p in pairs if p.label in {r["pair"] for r in failing}]
+    at = dt
+    for _ in range(8):
+        found = [largest_passing_dt(scene, p, at) for p in bad]
+        if not found or any(f is None for f in found):
+            return None
+        at = _floor_digits(min(found))
+        bad = [p for p in pairs if not passes(measure_pair(scene, p, at), scene.stability)]
+        if not bad:
+            return at
+    return None
+
+
+def _fmt_step(dt: float) -> str:
+    return f"{dt:.3g} s"
+
+
+def format_row(r: dict) -> str:
+    if not r["stable"] or not math.isfinite(r["measured"]):
+        return f"{r['pair']}: failed ({r['reason'] or 'no result'})"
+    model = (f", model {r['target']:.4g} at dt -> 0" if r["target"] != r["requested"] else "")
+    gain = r["energy_gain"]
+    energy = f", {gain:.2%} of its kinetic energy created" if gain > 0 else ""
+    return (f"{r['pair']}: e = {r['measured']:.4g} (requested {r['requested']:g}{model}, error "
+            f"{r['error']:.1%}{energy}, {r['steps']} step(s) in contact)")
+
+
+def format_rows(rows: list) -> str:
+    return "; ".join(format_row(r) for r in rows)
+
+
+def check_time_step(scene, timestep, *, force: bool = False, log=None) -> list:
+    """The start-up check (module docstring) for a :class:`pdem.timestep.TimeStepReport`.
+
+    Returns the rows of :func:`impact_check` (empty when the scene has no pair to test).
+    Raises :class:`TimeStepError` on a refused step unless ``force``; with ``force`` a refused
+    step is reported through ``log`` and run."""
+    dt = float(timestep.dt)
+    ceiling = scene.stability.max_dt_ratio
+    limit = scene.stability.max_restitution_error
+    ratio = dt / timestep.rayleigh if timestep.rayleigh > 0 else 0.0
+    override = "pass --force (library: Simulation(..., force=True)) to run it anyway"
+    if ratio > ceiling:
+        if force:
+            if log is not None:
+                log(f"  warning: dt = {dt:.3g} s is {ratio:.2f} x the Rayleigh time, above "
+                    f"stability.max_dt_ratio = {ceiling:g}: running because of --force")
+        else:
+            top = _floor_digits(ceiling * timestep.rayleigh)
+            failing = [r for r in impact_check(scene, top) if not r["passed"]]
+            best = top if not failing else suggest_dt(scene, top, failing)
+            advice = (f"choose dt <= {_fmt_step(best)} (the largest step under the ceiling at "
+                      "which every contact pair passes the start-up impact check)"
+                      if best is not None else
+                      f"choose dt <= {_fmt_step(top)}")
+            raise TimeStepError(
+                f"dt = {dt:.3g} s is {ratio:.2f} x the Rayleigh time {timestep.rayleigh:.3g} s, "
+                f"above the ceiling stability.max_dt_ratio = {ceiling:g}; {advice}, or {override}",
+                [], best)
+    rows = impact_check(scene, dt)
+    failing = [r for r in rows if not r["passed"]]
+    if not failing:
+        return rows
+    if force:
+        if log is not None:
+            log(f"  warning: dt = {dt:.3g} s fails the start-up impact check "
+                f"({format_rows(failing)}): running because of --force")
+        return rows
+    pairs = {p.label: p for p in contact_pairs(scene)}
+    parts = []
+    for r in failing:
+        own = largest_passing_dt(scene, pairs[r["pair"]], dt)
+        parts.append(format_row(r) + "; largest step within tolerance "
+                     + (_fmt_step(_floor_digits(own)) if own is not None else "none found"))
+    best = suggest_dt(scene, dt, failing)
+    advice = (f"use dt <= {_fmt_step(best)} (every pair passes there)" if best is not None
+              else "no smaller step was found at which every pair passes")
+    raise TimeStepError(
+        f"dt = {dt:.3g} s mis-resolves a {rows[0]['speed']:g} m/s impact of "
+        f"{len(failing)} of {len(rows)} contact pair(s) (limits: stability.max_restitution_error "
+        f"= {limit:g}, stability.max_energy_gain = {scene.stability.max_energy_gain:g}): "
+        + "; ".join(parts)
+        + f". {advice[0].upper() + advice[1:]}; python -m pdem sweep shows the trade; or "
+        + override, failing, best)

@@ -92,12 +92,17 @@ Sections and keys ("required" = no default; every other key may be left out):
 (default 0.05): the run stops when kinetic plus gravitational energy rises above its initial value
 by this fraction of the energy the scene can supply (initial kinetic energy plus m |g| times the
 domain height along gravity, summed over particles), since contacts only dissipate.
-``max_restitution_error`` > 0 (default 0.1): ``pdem run`` first simulates one particle-particle
-and one particle-wall impact at max_impact_speed with the run's dt (pdem.impactcheck) and
-refuses (exit 2, unless ``--force``) when the measured restitution is off by more than this
-fraction of the requested one.
-``max_dt_ratio`` > 0 (default 3.0): ``pdem run`` refuses (exit 2) a time step above this many
-Rayleigh times unless given ``--force``.
+``max_restitution_error`` > 0 (default 0.1): every simulation (``pdem run``, library, sweep)
+first simulates, with the run's dt, one head-on impact at max_impact_speed of every pair that
+can touch (each pair of particle kinds, each particle kind on each wall material;
+pdem.impactcheck) and refuses the step (SceneError, exit 2, unless ``--force`` /
+``Simulation(..., force=True)``) when a measured restitution is off by more than this fraction
+of the contact model's, naming the pair and the largest step that passes.
+``max_energy_gain`` > 0 (default 0.001): the same check refuses a step at which such an impact
+leaves with more kinetic energy than it brought, by more than this fraction of it (a passive
+contact only dissipates).
+``max_dt_ratio`` > 0 (default 3.0): the same check first refuses a time step above this many
+Rayleigh times (unless ``--force``).
 
 Errors are ``SceneError`` with messages of the form
 ``FILE: KEY.PATH = VALUE: what is allowed``, e.g.
@@ -244,6 +249,8 @@ class StabilitySettings:
     max_dt_ratio: float = 3.0        # dt / t_Rayleigh above which `pdem run` refuses to start
     max_restitution_error: float = 0.1  # start-up impact check (pdem.impactcheck) limit
                                      # without --force (exit 2)
+    max_energy_gain: float = 1e-3    # kinetic energy an impact of the start-up check may gain,
+                                     # as a fraction of what it brought (exit 2)
 
 
 @dataclass(frozen=True)
@@ -293,7 +300,7 @@ EXTRA_FIELDS = ("f", "rank")
 _NEIGHBOR_KEYS = ("skin",)
 _DECOMPOSITION_KEYS = ("axis", "imbalance_threshold")
 _STABILITY_KEYS = ("max_overlap_ratio", "energy_growth", "max_dt_ratio",
-                   "max_restitution_error")
+                   "max_restitution_error", "max_energy_gain")
 
 NORMAL_MODELS = ("hertz", "linear")
 DAMPING_MODELS = ("restitution", "paper", "none")
@@ -877,7 +884,9 @@ def _parse_optional_sections(r: _Reader, doc: dict):
                                _gt(0.0)),
         max_dt_ratio=r.number(t, "max_dt_ratio", "stability.max_dt_ratio", 3.0, _gt(0.0)),
         max_restitution_error=r.number(t, "max_restitution_error",
-                                       "stability.max_restitution_error", 0.1, _gt(0.0)))
+                                       "stability.max_restitution_error", 0.1, _gt(0.0)),
+        max_energy_gain=r.number(t, "max_energy_gain", "stability.max_energy_gain", 1e-3,
+                                 _gt(0.0)))
     return neighbor, decomposition, stability
 
 

@@ -81,11 +81,18 @@ def decomposition_axis(scene) -> int:
 class Simulation:
     """A scene running on one rank of a communicator (``decomposition.SelfComm`` for serial)."""
 
-    def __init__(self, scene, comm=None, *, dt=None, log=None, restart=None):
+    def __init__(self, scene, comm=None, *, dt=None, log=None, restart=None, force=False,
+                 check_impacts=True):
         """``restart``: a state dict as returned by :meth:`global_state` (plus ``step``,
         ``time``, ``dt`` and the bookkeeping of :meth:`restart_metadata`) to continue from,
         bit for bit, on any number of ranks; forces are taken from it, not recomputed
-        (they depend on half-step velocities that the state no longer holds)."""
+        (they depend on half-step velocities that the state no longer holds).
+
+        The time step is checked first (pdem.impactcheck: the max_dt_ratio ceiling and one
+        impact of every contact pair at that step); a refused step raises
+        ``pdem.impactcheck.TimeStepError`` (a SceneError) unless ``force`` (the library
+        equivalent of ``pdem run --force``). The measured rows are in ``impact_rows``.
+        ``check_impacts = False`` skips the measurement (pdem's own micro-impacts)."""
         self.scene = scene
         self.comm = comm if comm is not None else SelfComm()
         self.rank = self.comm.rank
@@ -118,6 +125,10 @@ class Simulation:
                 dt = float(restart["dt"])
         self.timestep = choose_time_step(scene, initial, dt, self.model.linear_stiffness)
         self.dt = self.timestep.dt
+        self.impact_rows = []
+        if check_impacts:
+            from .impactcheck import check_time_step
+            self.impact_rows = check_time_step(scene, self.timestep, force=force, log=self.log)
         # the largest sphere present or yet to be poured sets the skin and the ghost width
         radii = [float(initial["radius"].max())] if len(initial["radius"]) else []
         radii += [i.radius for i in getattr(scene, "inlets", ())]

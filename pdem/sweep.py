@@ -18,7 +18,11 @@ micro-benchmarks, at the scene's particle material, radius, interactions, contac
 the scene itself (optionally shortened by ``--duration``): wall time of the stepping loop,
 particle-steps/s, final maximum kinetic energy, maximum overlap ratio, angle of repose (through
 ``pdem.pile.angle_of_repose`` when that module is present), and whether it stayed stable (pdem's
-stability monitor raised ``InstabilityError``: stable = False with the reason).
+stability monitor raised ``InstabilityError``: stable = False with the reason). A setting that
+pdem's start-up check of the time step refuses (pdem.impactcheck: the max_dt_ratio ceiling or
+an impact of some contact pair of the scene off by more than max_restitution_error, or creating
+energy) is recorded as refused = True with the refusal as its reason, and its scene part is not
+run; its micro-benchmark columns still show what the step does to an impact.
 
 Outputs in ``--out``: ``sweep.csv`` (one row per setting), ``sweep.png`` (cost against error with
 the Pareto front), ``sweep.md`` (recommendation, the cost in accuracy of every coarser step, and
@@ -61,7 +65,8 @@ COLUMNS = [
     "tangential_restitution_error", "impacts_stable",
     "scene_steps", "scene_time", "wall_seconds", "particle_steps_per_second",
     "final_max_kinetic_energy", "max_overlap_ratio_scene", "removed", "angle_of_repose",
-    "angle_error", "max_overlap_ratio", "stable", "speedup", "within_tolerance", "reason",
+    "angle_error", "max_overlap_ratio", "stable", "refused", "speedup", "within_tolerance",
+    "reason",
 ]
 
 
@@ -187,7 +192,9 @@ def _material_toml(m) -> list:
 def _contact_toml(contact, reduction: float, damping: str | None = None) -> list:
     lines = ["[contact]", f'normal = "{contact.normal}"',
              f'damping = "{damping or contact.damping}"', f'tangential = "{contact.tangential}"',
-             f"stiffness_reduction = {float(reduction)!r}"]
+             f'rolling = "{contact.rolling}"', f"stiffness_reduction = {float(reduction)!r}"]
+    if contact.rolling == "epsd":
+        lines.append(f"rolling_damping = {contact.rolling_damping!r}")
     if contact.linear_stiffness is not None:
         lines.append(f"linear_stiffness = {contact.linear_stiffness!r}")
     if contact.collision_duration is not None:
@@ -218,17 +225,22 @@ def impact_scene_text(setup: dict, reduction: float, dt: float, kind: str, *, ph
                       damping: str | None = None, angle_deg: float = 0.0,
                       restitution: float | None = None, friction: float | None = None,
                       monitor: bool = True) -> str:
-    """TOML of a two-sphere head-on impact (``kind = "pp"``; relative speed v along x) or of a
-    sphere hitting a plane wall z = 0 (``kind = "pw"``; speed v at ``angle_deg`` from the
-    normal). The surfaces start (2 + phase) steps of travel apart. ``monitor = False`` relaxes
-    the overlap and energy limits of the stability monitor (to measure what an unstable step
-    would produce; NaN is still caught)."""
+    """TOML of a two-sphere head-on impact (``kind = "pp"``; relative speed v along x, centre of
+    mass at rest) or of a sphere hitting a plane wall z = 0 (``kind = "pw"``; speed v at
+    ``angle_deg`` from the normal). The second sphere is ``setup["material_b"]`` /
+    ``setup["radius_b"]`` when given (default: a copy of the first). The surfaces start
+    (2 + phase) steps of travel apart. The scene's rolling model and the pair's
+    rolling_friction are kept. ``monitor = False`` relaxes the overlap and energy limits of
+    the stability monitor (to measure what an unstable step would produce; NaN is still
+    caught)."""
     m, R, v = setup["material"], setup["radius"], setup["speed"]
+    m_b = setup.get("material_b") or m
+    R_b = float(setup.get("radius_b") or R)
     st = setup["stability"]
     lines = ["[simulation]", f"dt = {float(dt)!r}", "duration = 1.0",
              "gravity = [0.0, 0.0, 0.0]", f"max_impact_speed = {v!r}", ""]
     gap = (2.0 + phase) * v * dt
-    half = 8.0 * R + 50.0 * v * dt
+    half = 8.0 * max(R, R_b) + 50.0 * v * dt
     if kind == "pp":
         it = setup["pp"]
         lines += ["[domain]", f"lo = {_vec([-half] * 3)}", f"hi = {_vec([half] * 3)}", ""]
@@ -240,17 +252,30 @@ def impact_scene_text(setup: dict, reduction: float, dt: float, kind: str, *, ph
         raise SweepError(f"no interaction for the {kind} benchmark")
     lines += _contact_toml(setup["contact"], reduction, damping)
     lines += _material_toml(m)
-    if kind == "pw" and setup["wall_material"].name != m.name:
-        lines += _material_toml(setup["wall_material"])
+    other = m_b if kind == "pp" else setup["wall_material"]
+    if other.name != m.name:
+        lines += _material_toml(other)
     e = it.restitution if restitution is None else restitution
     mu = it.friction if friction is None else friction
     lines += ["[[interactions]]", f"materials = [\"{it.materials[0]}\", \"{it.materials[1]}\"]",
-              f"restitution = {float(e)!r}", f"friction = {float(mu)!r}", ""]
+              f"restitution = {float(e)!r}", f"friction = {float(mu)!r}",
+              f"rolling_friction = {float(it.rolling_friction)!r}", ""]
     if kind == "pp":
-        x = R + 0.5 * gap
-        lines += ["[[particles]]", f'material = "{m.name}"', f"radius = {R!r}",
-                  f"positions = [{_vec([-x, 0, 0])}, {_vec([x, 0, 0])}]",
-                  f"velocities = [{_vec([0.5 * v, 0, 0])}, {_vec([-0.5 * v, 0, 0])}]", ""]
+        if m_b == m and R_b == R:
+            x = R + 0.5 * gap
+            lines += ["[[particles]]", f'material = "{m.name}"', f"radius = {R!r}",
+                      f"positions = [{_vec([-x, 0, 0])}, {_vec([x, 0, 0])}]",
+                      f"velocities = [{_vec([0.5 * v, 0, 0])}, {_vec([-0.5 * v, 0, 0])}]", ""]
+        else:
+            # centre of mass at rest: each sphere moves with the other's share of the mass
+            mass_a, mass_b = m.density * R ** 3, m_b.density * R_b ** 3
+            va, vb = v * mass_b / (mass_a + mass_b), -v * mass_a / (mass_a + mass_b)
+            lines += ["[[particles]]", f'material = "{m.name}"', f"radius = {R!r}",
+                      f"positions = [{_vec([-(R + 0.5 * gap), 0, 0])}]",
+                      f"velocities = [{_vec([va, 0, 0])}]", "",
+                      "[[particles]]", f'material = "{m_b.name}"', f"radius = {R_b!r}",
+                      f"positions = [{_vec([R_b + 0.5 * gap, 0, 0])}]",
+                      f"velocities = [{_vec([vb, 0, 0])}]", ""]
     else:
         a = math.radians(angle_deg)
         vn, vt = v * math.cos(a), v * math.sin(a)
@@ -287,7 +312,8 @@ def run_impact(text: str, kind: str, max_steps: int = 200000) -> dict:
     from .simulation import InstabilityError, Simulation
 
     scene = parse_scene(text, source=f"<sweep {kind} impact>", name=f"impact-{kind}")
-    sim = Simulation(scene)
+    # this impact is itself the measurement of what the step does: no start-up check on it
+    sim = Simulation(scene, check_impacts=False)
     out = {"restitution": math.nan, "overlap": 0.0, "steps": 0, "energy_ratio": math.nan,
            "tangential": math.nan, "stable": True, "reason": ""}
     if sim.n_owned == 0:
@@ -493,13 +519,46 @@ def _scene_columns_from_rows(rows: list, steps: int, wall: float, particles: int
     return col
 
 
-def run_scene_inprocess(scene, reduction: float, dt: float, n_steps: int, out_dir: Path,
-                        log=None) -> dict:
-    from .simulation import InstabilityError, Simulation, run_simulation
-    scaled = dataclasses.replace(
+def scaled_scene(scene, reduction: float, dt: float):
+    """The scene with ``contact.stiffness_reduction`` and ``simulation.dt`` replaced."""
+    return dataclasses.replace(
         scene, contact=dataclasses.replace(scene.contact, stiffness_reduction=float(reduction)),
         simulation=dataclasses.replace(scene.simulation, dt=float(dt)))
-    sim = Simulation(scaled, dt=float(dt))
+
+
+def start_up_refusal(scene, reduction: float, dt: float) -> str:
+    """'' when pdem accepts dt for the scene at this reduction, else the refusal of its start-up
+    check of the time step (pdem.impactcheck.check_time_step, which every Simulation runs)."""
+    from .contact.model import ContactModel
+    from .generate import build_particles
+    from .impactcheck import TimeStepError, check_time_step
+    from .timestep import choose_time_step
+    scaled = scaled_scene(scene, reduction, dt)
+    ts = choose_time_step(scaled, build_particles(scaled), float(dt),
+                          ContactModel.from_scene(scaled).linear_stiffness)
+    try:
+        check_time_step(scaled, ts)
+    except TimeStepError as exc:
+        return str(exc)
+    return ""
+
+
+def _not_run(note: str) -> dict:
+    return {"scene_steps": 0, "wall_seconds": math.nan, "stable_scene": True,
+            "reason_scene": "", "angle_of_repose": math.nan, "angle_note": note,
+            "particle_steps_per_second": math.nan, "final_max_kinetic_energy": math.nan,
+            "max_overlap_ratio_scene": math.nan, "removed": 0, "scene_time": math.nan}
+
+
+def run_scene_inprocess(scene, reduction: float, dt: float, n_steps: int, out_dir: Path,
+                        log=None) -> dict:
+    from .impactcheck import TimeStepError
+    from .simulation import InstabilityError, Simulation, run_simulation
+    scaled = scaled_scene(scene, reduction, dt)
+    try:
+        sim = Simulation(scaled, dt=float(dt))
+    except TimeStepError as exc:
+        return dict(_not_run("refused at start-up"), refused_scene=str(exc))
     t0 = time.perf_counter()
     stable, reason = True, ""
     try:
@@ -612,8 +671,9 @@ def run_scene_mpi(source: str, scene, reduction: float, dt: float, n_steps: int,
     scene_file = out_dir / "scene.toml"
     scene_file.write_text(scene_text_with_reduction(source, reduction), encoding="utf-8")
     want_angle = _pile_function()[0] is not None
+    # no --force: the sweep runs only steps that pdem accepts (sweep() asks it first)
     cmd = [mpiexec_path(), "-n", str(ranks), sys.executable, "-m", "pdem", "run", str(scene_file),
-           "--dt", repr(float(dt)), "--steps", str(n_steps), "--out", str(out_dir), "--force"]
+           "--dt", repr(float(dt)), "--steps", str(n_steps), "--out", str(out_dir)]
     if not want_angle:
         cmd.append("--no-frames")
     t0 = time.perf_counter()
@@ -655,6 +715,8 @@ def _nan(x) -> bool:
 def check_tolerance(row: dict, tol: dict) -> tuple:
     """(ok, list of failed criteria)."""
     failed = []
+    if row.get("refused"):
+        failed.append("refused at start-up")
     if not row["stable"]:
         failed.append("scene unstable")
     if not row["impacts_stable"]:
@@ -817,7 +879,10 @@ def paper_paragraph(rows: list, scene_name: str, shortened: str) -> str:
         return ("(The paper's point was not in this sweep: add `--reduction 1,10` and "
                 "`--dt-fraction ...,1e-6s,1e-5s` to measure it.)")
     r = red[0]
-    if _nan(r["wall_seconds"]) or _nan(full["wall_seconds"]):
+    if r.get("refused"):
+        speed = ("not run: pdem refuses this step at start-up (" + _short(r["refusal"], 240)
+                 + ")")
+    elif _nan(r["wall_seconds"]) or _nan(full["wall_seconds"]):
         speed = "speed not measured (scene not run)"
     elif not r["stable"]:
         speed = "not faster in any useful sense: the scene run was stopped as unstable"
@@ -841,7 +906,8 @@ def paper_paragraph(rows: list, scene_name: str, shortened: str) -> str:
                  f"not formed a pile; the fitted surfaces differ by {r['angle_error']:.2f} deg)")
     else:
         angle = f"angle of repose by {r['angle_error']:.2f} deg"
-    stab = ("not run" if _nan(r["wall_seconds"]) else "stable over the simulated stretch"
+    stab = ("not run (refused at start-up)" if r.get("refused") else "not run"
+            if _nan(r["wall_seconds"]) else "stable over the simulated stretch"
             if r["stable"] else f"stopped as unstable ({_short(r['reason_scene'])})")
     return (f"Measured by `python -m pdem sweep` on the `{scene_name}` scene{shortened}: "
             f"reduction 10 at dt = 1e-5 s ({r['dt_fraction']:.2f} t_R, "
@@ -894,7 +960,8 @@ def write_markdown(rows: list, path: Path, *, scene, command: str, tol: dict, sh
             f"{_fmt(r['elastic_energy_error'], pct=True)} | {_fmt(r['tangential_restitution'])} "
             f"({_fmt(r['tangential_restitution_error'])}) | {_fmt(r['wall_seconds'], '.2f')} | "
             f"{_fmt(r['speedup'], '.2f')} | {_fmt(r['particle_steps_per_second'], '.3g')} | "
-            f"{_fmt(r['angle_of_repose'], '.1f')} | {_fmt(r['stable'])} | "
+            f"{_fmt(r['angle_of_repose'], '.1f')} | "
+            f"{'refused' if r.get('refused') else _fmt(r['stable'])} | "
             f"{'yes' if r['within_tolerance'] else 'no: ' + ', '.join(r['_failed'])} |")
     lines += ["", "## What each coarser step costs", ""]
     for red in sorted({r["reduction"] for r in rows}):
@@ -919,6 +986,9 @@ def write_markdown(rows: list, path: Path, *, scene, command: str, tol: dict, sh
                 text += (f"; pdem's stability monitor stops the impacts at the coarser step "
                          f"({_short(b['_micro_reason'])}; their values above are measured with "
                          "the monitor relaxed)")
+            if b.get("refused"):
+                text += (f"; pdem refuses the coarser step at start-up "
+                         f"({_short(b['refusal'])})")
             if not b["stable"]:
                 text += f"; the scene run is stopped as unstable ({_short(b['reason_scene'])})"
             lines.append(text + ".")
@@ -932,7 +1002,11 @@ def write_markdown(rows: list, path: Path, *, scene, command: str, tol: dict, sh
               "paper's 1e-6 s when swept, else its smallest step) over the setting's.",
               "- impacts_stable = no: pdem's stability monitor stops the impact benchmark at that "
               "step; its columns then hold what the step produces with the monitor relaxed. "
-              "stable = no: the monitor stopped the scene run (reason column)."]
+              "stable = no: the monitor stopped the scene run (reason column).",
+              "- refused: pdem's start-up check of the time step (pdem.impactcheck: every "
+              "contact pair's impact at max_impact_speed, and the max_dt_ratio ceiling) refuses "
+              "the step, so the scene part is not run; the micro-benchmark columns still show "
+              "what the step does."]
     lines += [f"- {n}" for n in notes]
     text = "\n".join(lines) + "\n"
     path.write_text(text, encoding="utf-8")
@@ -964,7 +1038,11 @@ def sweep(scene_source: str, reductions, steps, *, duration=None, ranks=1, tol=N
             log(f"sweep: reduction {red:g}, dt = {dt:.3g} s ({dt / t_r:.3g} t_R): impacts ...")
             row.update(micro_benchmarks(setup, red, dt))
             n_steps = max(1, int(round(T / dt)))
-            if run_scene:
+            refusal = start_up_refusal(scene, red, dt)
+            if refusal:
+                log(f"  refused at start-up: {_short(refusal)}")
+                col = dict(_not_run("refused at start-up"), refused_scene=refusal)
+            elif run_scene:
                 log(f"  scene {scene.name}: {n_steps} steps to t = {n_steps * dt:.4g} s ...")
                 if ranks > 1:
                     col = run_scene_mpi(scene_source, scene, red, dt, n_steps,
@@ -972,19 +1050,18 @@ def sweep(scene_source: str, reductions, steps, *, duration=None, ranks=1, tol=N
                 else:
                     col = run_scene_inprocess(scene, red, dt, n_steps, out_dir / "runs" / tag)
             else:
-                col = {"scene_steps": 0, "wall_seconds": math.nan, "stable_scene": True,
-                       "reason_scene": "", "angle_of_repose": math.nan,
-                       "angle_note": "scene not run (--no-scene)",
-                       "particle_steps_per_second": math.nan,
-                       "final_max_kinetic_energy": math.nan,
-                       "max_overlap_ratio_scene": math.nan, "removed": 0, "scene_time": math.nan}
+                col = _not_run("scene not run (--no-scene)")
+            refused = col.pop("refused_scene", "")
             row.update(col)
             row["stable"] = bool(col["stable_scene"])
-            reasons = [x for x in (row.pop("_micro_reason", ""), col.get("reason_scene", ""))
-                       if x]
+            row["refused"] = bool(refused)
+            row["refusal"] = refused
+            micro = row.pop("_micro_reason", "")
+            reasons = [x for x in (f"refused at start-up: {refused}" if refused else "", micro,
+                                   col.get("reason_scene", "")) if x]
             row["reason"] = "; ".join(reasons)
             row["reason_scene"] = col.get("reason_scene", "")
-            row["_micro_reason"] = reasons[0] if reasons and not row["impacts_stable"] else ""
+            row["_micro_reason"] = micro if not row["impacts_stable"] else ""
             if col.get("angle_note") and col["angle_note"] not in notes:
                 notes.append(col["angle_note"])
             log(f"  e error {_fmt(row['restitution_error'], pct=True)}, overlap "

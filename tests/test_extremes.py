@@ -1,10 +1,15 @@
 """pdem at the extremes: time step, restitution, friction, stiffness, size ratio, particle count,
-and the stability monitor that must stop a run instead of letting it write garbage.
+the start-up check of the time step that must refuse a step it cannot resolve, and the stability
+monitor that must stop a run instead of letting it write garbage.
 
 "Garbage" here means: a damped binary impact whose restitution is more than 20 % (relative) off
 the requested one, or that leaves more kinetic energy than it started with (a passive contact
-cannot create energy). For every setting the run must either be accurate by that measure or be
-stopped with InstabilityError. Run with ``-s`` to see the dt tables.
+cannot create energy). For every setting pdem must either refuse the step when the simulation
+is built (pdem.impactcheck.TimeStepError: every contact pair's impact measured at that step,
+limits [stability] max_restitution_error = 10 % and max_energy_gain = 0.1 %; it names the pair
+and a step that passes) or be accurate by that measure. With the check overridden
+(``force=True`` / ``--force``) the stability monitor must still stop what blows up. Run with
+``-s`` to see the dt tables.
 """
 from __future__ import annotations
 
@@ -17,14 +22,19 @@ import sys
 import numpy as np
 import pytest
 
+from pdem import impactcheck as ic
 from pdem import sweep as sw
 from pdem.contact.damping import damping_ratio_for_restitution, restitution_of_damping
+from pdem.impactcheck import TimeStepError
 from pdem.scene import SceneError, embedded_scene_text, load_scene, parse_scene
 from pdem.simulation import InstabilityError, Simulation, run_simulation
 
 GARBAGE_RESTITUTION = 0.20      # relative restitution error that counts as garbage
+CHECK_LIMIT = 0.10              # [stability] max_restitution_error, default
 SANDPILE = load_scene("sandpile")
 SETUP = sw.benchmark_setup(SANDPILE)     # alumina, R = 3 mm, glass wall, e = 0.98, 3 m/s
+ALUMINA_PP = "particle-particle alumina (R = 0.003 m) - alumina (R = 0.003 m)"
+ALUMINA_PW = "particle-wall alumina (R = 0.003 m) on glass wall"
 
 
 def pdem(*args, cwd, timeout=180):
@@ -37,21 +47,43 @@ def read_csv(path):
         return list(csv.DictReader(fh))
 
 
-def collide(setup, reduction, frac, kind="pp", phase=0.5, e=None, friction=None, angle=0.0,
-            diagnostics_every=10, budget=3.0):
-    """One impact through the production loop (run_simulation, its energy monitor every
-    ``diagnostics_every`` steps). Returns dict(stopped, reason, e, energy_ratio, beta, sim)."""
+def impact_text(setup, reduction, frac, kind="pp", phase=0.5, e=None, friction=None, angle=0.0,
+                diagnostics_every=10, dt=None):
     t_r = sw.rayleigh_time(SANDPILE, reduction) if setup is SETUP else setup["t_r"](reduction)
-    dt = frac * t_r
+    dt = frac * t_r if dt is None else dt
     text = sw.impact_scene_text(setup, reduction, dt, kind, phase=phase, restitution=e,
                                 friction=friction, angle_deg=angle)
-    text = text.replace("diagnostics_every = 1\n", f"diagnostics_every = {diagnostics_every}\n")
-    sim = Simulation(parse_scene(text, source="extreme.toml"))
+    return dt, text.replace("diagnostics_every = 1\n", f"diagnostics_every = {diagnostics_every}\n")
+
+
+def start_up(setup, reduction, frac, kind="pp", e=None, dt=None):
+    """The TimeStepError with which pdem refuses this impact's step, or None if it accepts it."""
+    _, text = impact_text(setup, reduction, frac, kind, e=e, dt=dt)
+    try:
+        Simulation(parse_scene(text, source="extreme.toml"))
+    except TimeStepError as exc:
+        return exc
+    return None
+
+
+def collide(setup, reduction, frac, kind="pp", phase=0.5, e=None, friction=None, angle=0.0,
+            diagnostics_every=10, budget=3.0, force=False, dt=None):
+    """One impact through the production loop (run_simulation, its energy monitor every
+    ``diagnostics_every`` steps). Returns dict(refused, stopped, reason, e, energy_ratio, beta,
+    sim); ``force`` overrides the start-up check of the step."""
+    dt, text = impact_text(setup, reduction, frac, kind, phase, e, friction, angle,
+                           diagnostics_every, dt)
+    out = {"refused": False, "stopped": False, "reason": "", "dt": dt}
+    try:
+        sim = Simulation(parse_scene(text, source="extreme.toml"), force=force)
+    except TimeStepError as exc:
+        out.update(refused=True, reason=str(exc))
+        return out
+    out["sim"] = sim
     v0 = sim.local["velocity"][:sim.n_owned].copy()
     w0 = sim.local["angular_velocity"][:sim.n_owned].copy()
     ke0 = sw._kinetic(sim)
     n = int(budget * sim.timestep.hertz / dt) + 12
-    out = {"stopped": False, "reason": "", "dt": dt, "sim": sim}
     try:
         run_simulation(sim, n, None, log=lambda *a: None, write_frames=False)
     except InstabilityError as exc:
@@ -74,7 +106,9 @@ def collide(setup, reduction, frac, kind="pp", phase=0.5, e=None, friction=None,
 
 
 def verdict(res, e_req):
-    """'stopped', 'ok' or 'GARBAGE' (see the module docstring)."""
+    """'refused', 'stopped', 'ok' or 'GARBAGE' (see the module docstring)."""
+    if res["refused"]:
+        return "refused"
     if res["stopped"]:
         return "stopped"
     err = abs(res["e"] - e_req) / e_req
@@ -88,34 +122,43 @@ def verdict(res, e_req):
 # ------------------------------------------------------------------------------------------
 
 DT_FRACTIONS = (0.01, 0.05, 0.2, 0.5, 1.0, 2.0, 3.0)
-PHASES = (0.1, 0.5, 0.9)
+PHASES = (0.1, 0.5, 0.9)     # none of them is one of the start-up check's (ic.CHECK_PHASES)
 
 
 @pytest.fixture(scope="module")
 def dt_scan():
-    """{(e, kind, frac): [result per phase]} at the paper's reduction 10, 3 m/s."""
+    """{(e, kind, frac): {"refusal": TimeStepError or None, "runs": [forced result per phase]}}
+    at the paper's reduction 10, 3 m/s. The forced runs show what the step does when the
+    start-up check is overridden (the stability monitor still on)."""
     table = {}
     for e in (0.98, 0.5):
         for kind in ("pp", "pw"):
             for frac in DT_FRACTIONS:
-                table[(e, kind, frac)] = [collide(SETUP, 10.0, frac, kind, ph, e=e)
-                                          for ph in PHASES]
-    print("\nreduction 10, 3 m/s: worst restitution error per dt (stopped = InstabilityError)")
-    for (e, kind, frac), runs in table.items():
+                table[(e, kind, frac)] = {
+                    "refusal": start_up(SETUP, 10.0, frac, kind, e=e),
+                    "runs": [collide(SETUP, 10.0, frac, kind, ph, e=e, force=True)
+                             for ph in PHASES]}
+    print("\nreduction 10, 3 m/s: restitution error per phase with the check overridden "
+          "(stopped = InstabilityError, +E = energy created); start-up check")
+    for (e, kind, frac), entry in table.items():
         cells = []
-        for r in runs:
+        for r in entry["runs"]:
             cells.append("stopped" if r["stopped"] else
-                         f"{abs(r['e'] - e) / e:7.2%}{'+E' if r['energy_ratio'] > 1 else ''}")
-        print(f"  e = {e:4} {kind} dt = {frac:5} t_R: " + "  ".join(cells))
+                         f"{abs(r['e'] - e) / e:7.2%}{'+E' if r['energy_ratio'] > 1 else '  '}")
+        ex = entry["refusal"]
+        print(f"  e = {e:4} {kind} dt = {frac:5} t_R: " + "  ".join(cells) + "  "
+              + ("accepted" if ex is None else f"REFUSED, suggests {ex.suggested_dt:.3g} s"))
     return table
 
 
 def test_small_steps_are_accurate(dt_scan):
     """Up to 0.05 t_R the restitution is within 0.5 %, at 0.2 t_R (EDEM's advice) within 2 %
-    (e = 0.5 head-on: 1.7 % at the worst phase), at every phase; nothing is stopped."""
-    for (e, kind, frac), runs in dt_scan.items():
+    (e = 0.5 head-on: 1.7 % at the worst phase), at every phase; nothing is stopped and the
+    start-up check accepts every such step."""
+    for (e, kind, frac), entry in dt_scan.items():
         if frac <= 0.2:
-            for r in runs:
+            assert entry["refusal"] is None, (e, kind, frac, str(entry["refusal"]))
+            for r in entry["runs"]:
                 assert not r["stopped"], r["reason"]
                 limit = 0.005 if frac <= 0.05 else 0.02
                 assert abs(r["e"] - e) / e < limit, (e, kind, frac, r["e"])
@@ -125,97 +168,261 @@ def test_small_steps_are_accurate(dt_scan):
 def test_accuracy_degrades_with_dt(dt_scan):
     """The error grows with the step: at 1 t_R it is measurably larger than at 0.05 t_R."""
     def worst(e, kind, frac):
-        return max(abs(r["e"] - e) / e for r in dt_scan[(e, kind, frac)] if not r["stopped"])
+        return max(abs(r["e"] - e) / e for r in dt_scan[(e, kind, frac)]["runs"]
+                   if not r["stopped"])
     for e in (0.98, 0.5):
         assert worst(e, "pp", 1.0) > 3 * worst(e, "pp", 0.05)
 
 
 def test_detector_fires_at_3_rayleigh(dt_scan):
-    """At 3 t_R the elastic-ish head-on impact (e = 0.98) is stopped at every phase."""
-    for r in dt_scan[(0.98, "pp", 3.0)]:
+    """At 3 t_R the elastic-ish head-on impact (e = 0.98) is refused at start-up, and with the
+    check overridden the stability monitor stops it at every phase."""
+    assert dt_scan[(0.98, "pp", 3.0)]["refusal"] is not None
+    for r in dt_scan[(0.98, "pp", 3.0)]["runs"]:
         assert r["stopped"]
         assert "energy" in r["reason"] or "overlap" in r["reason"] or "non-finite" in r["reason"]
         assert "t_Rayleigh" in r["reason"]          # the advice names the limits
 
 
-def test_nearly_elastic_impacts_are_accurate_or_stopped(dt_scan):
-    """e = 0.98: every dt up to 3 t_R is either accurate (< 20 %) or stopped."""
-    bad = [(kind, frac, r["e"]) for (e, kind, frac), runs in dt_scan.items() if e == 0.98
-           for r in runs if verdict(r, e) == "GARBAGE"]
-    # known exception (asserted in the xfail below): energy gain of a few % at 2 t_R on a wall
-    bad = [b for b in bad if not (b[0] == "pw" and b[1] >= 2.0 and abs(b[2] - 0.98) < 0.05)]
-    assert not bad
-
-
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG (pdem.simulation stability monitor): it sees only NaN, overlap > max_overlap_ratio and "
-    "a rise of kinetic + gravitational energy above energy_growth (5 %) of what the scene can "
-    "supply; a coarse step that mis-damps a contact passes silently. Measured at reduction 10, "
-    "3 m/s, alumina: e = 0.5 requested, dt = 2 t_R head-on gives e = 0.80 / 0.83 (60-70 % off) "
-    "with no InstabilityError; e = 0.98 on a glass wall at 2 t_R comes back with e = 1.015 "
-    "(3 % energy created, under the 5 % threshold). Needs a damping-aware dt ceiling "
-    "(steps per contact / zeta omega dt) at start-up, not only the energy monitor."))
 def test_no_setting_returns_garbage_silently(dt_scan):
+    """Every setting whose impact, with the check overridden, comes back as garbage at any of
+    the test's phases (which the check does not sample) is refused at start-up; among them the
+    wall impacts at 2 t_R or more that come back with e > 1 (energy created, e = 0.98)."""
     bad = [(e, kind, frac, PHASES[i], round(float(r["e"]), 4))
-           for (e, kind, frac), runs in dt_scan.items()
-           for i, r in enumerate(runs) if verdict(r, e) == "GARBAGE"]
+           for (e, kind, frac), entry in dt_scan.items() if entry["refusal"] is None
+           for i, r in enumerate(entry["runs"]) if verdict(r, e) == "GARBAGE"]
     assert not bad, bad
+    created = [(kind, frac) for (e, kind, frac), entry in dt_scan.items() if e == 0.98
+               for r in entry["runs"] if not r["stopped"] and r["energy_ratio"] > 1.0]
+    assert ("pw", 2.0) in created                  # the case the check must see
+    for kind, frac in created:
+        ex = dt_scan[(0.98, kind, frac)]["refusal"]
+        assert ex is not None, (kind, frac)
+        assert "of its kinetic energy created" in str(ex)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: low restitution is mis-damped silently well below the Rayleigh limit: e = 0.1 "
-    "requested (zeta = 1.39), reduction 10, dt = 0.5 t_R, head-on at 3 m/s gives e = 0.066 "
-    "(-34 %); the explicit dashpot 2 zeta sqrt(Kn M*) needs dt << 1/(zeta omega) and nothing "
-    "checks it (energy loss is invisible to the energy monitor)"))
-def test_low_restitution_half_rayleigh_is_accurate_or_stopped():
+def test_accepted_steps_are_accurate(dt_scan):
+    """Where the check accepts a step, the impact is within the check's 10 % at every phase of
+    the test and creates no energy; nothing accepted is stopped."""
+    for (e, kind, frac), entry in dt_scan.items():
+        if entry["refusal"] is None:
+            for r in entry["runs"]:
+                assert not r["stopped"], (e, kind, frac, r["reason"])
+                assert abs(r["e"] - e) / e <= CHECK_LIMIT, (e, kind, frac, r["e"])
+                assert r["energy_ratio"] <= 1.0, (e, kind, frac, r["energy_ratio"])
+
+
+@pytest.mark.parametrize("e,kind,frac,label,needle", [
+    # e = 0.5 head-on at 2 t_R: 60-70 % off (e = 0.8) with no alarm before the check existed
+    (0.5, "pp", 2.0, ALUMINA_PP, "error"),
+    # e = 0.1 head-on at 0.5 t_R: zeta = 1.39, the explicit dashpot over-damps by a third
+    (0.1, "pp", 0.5, ALUMINA_PP, "error"),
+    # e = 0.98 on the glass wall at 2 t_R: e > 1 at some phases, energy created
+    (0.98, "pw", 2.0, ALUMINA_PW, "of its kinetic energy created"),
+])
+def test_mis_resolved_step_is_refused_with_a_step_that_works(e, kind, frac, label, needle):
+    """Refused at start-up, naming the pair, its error and the largest step that passes; that
+    step passes the check and gives the restitution within the check's limit, with no energy
+    created, at phases the check does not sample."""
+    ex = start_up(SETUP, 10.0, frac, kind, e=e)
+    assert ex is not None
+    dt = frac * sw.rayleigh_time(SANDPILE, 10.0)
+    msg = str(ex)
+    assert f"dt = {dt:.3g} s mis-resolves a 3 m/s impact" in msg
+    assert label + ": e = " in msg and needle in msg
+    assert [r["pair"] for r in ex.rows] == [label]
+    assert not ex.rows[0]["passed"]
+    good = ex.suggested_dt
+    assert good is not None and good < dt
+    assert f"largest step within tolerance {good:.3g} s" in msg       # the only failing pair
+    assert f"Use dt <= {good:.3g} s" in msg and "--force" in msg
+    assert float(f"{good:.3g}") == good                   # the printed step is the one checked
+    assert start_up(SETUP, 10.0, None, kind, e=e, dt=good) is None
     for ph in PHASES:
-        r = collide(SETUP, 10.0, 0.5, "pp", ph, e=0.1)
-        assert verdict(r, 0.1) != "GARBAGE", (ph, r.get("e"))
+        r = collide(SETUP, 10.0, None, kind, ph, e=e, dt=good)
+        assert not r["refused"] and not r["stopped"], r["reason"]
+        assert abs(r["e"] - e) / e <= CHECK_LIMIT, (ph, r["e"])
+        assert r["energy_ratio"] <= 1.0, (ph, r["energy_ratio"])
+
+
+MIXED_SCENE = """
+[simulation]
+dt = {dt!r}
+duration = 1.0
+max_impact_speed = 3.0
+[domain]
+lo = [-0.01, -0.01, -0.01]
+hi = [0.11, 0.04, 0.2]
+[contact]
+stiffness_reduction = 10
+[materials.alumina]
+density = 4000.0
+youngs_modulus = 380e9
+shear_modulus = 154e9
+poisson_ratio = 0.23
+[materials.alumina2]
+density = 4000.0
+youngs_modulus = 380e9
+shear_modulus = 154e9
+poisson_ratio = 0.23
+[materials.glass]
+density = 2500.0
+youngs_modulus = 70e9
+shear_modulus = 28e9
+poisson_ratio = 0.25
+[materials.rubber]
+density = 2500.0
+youngs_modulus = 70e9
+shear_modulus = 28e9
+poisson_ratio = 0.25
+[[interactions]]
+materials = ["alumina", "alumina"]
+restitution = 0.98
+friction = 0.3
+[[interactions]]
+materials = ["alumina", "alumina2"]
+restitution = 0.98
+friction = 0.3
+[[interactions]]
+materials = ["alumina2", "alumina2"]
+restitution = 0.1
+friction = 0.3
+[[interactions]]
+materials = ["alumina", "glass"]
+restitution = 0.98
+friction = 0.3
+[[interactions]]
+materials = ["alumina2", "glass"]
+restitution = 0.98
+friction = 0.3
+[[interactions]]
+materials = ["alumina", "rubber"]
+restitution = 0.1
+friction = 0.3
+[[interactions]]
+materials = ["alumina2", "rubber"]
+restitution = 0.98
+friction = 0.3
+[[walls]]
+kind = "plane"
+point = [0.0, 0.0, 0.0]
+normal = [0.0, 0.0, 1.0]
+material = "glass"
+[[walls]]
+kind = "plane"
+point = [0.0, 0.0, 0.0]
+normal = [1.0, 0.0, 0.0]
+material = "rubber"
+[[particles]]
+material = "alumina"
+radius = 0.003
+count = 4
+arrangement = "lattice"
+region = {{ lo = [0.0, 0.0, 0.0], hi = [0.1, 0.03, 0.01] }}
+[[inlets]]
+material = "alumina2"
+radius = 0.003
+count = 10
+rate = 100.0
+region = {{ lo = [0.0, 0.0, 0.1], hi = [0.1, 0.03, 0.15] }}
+[output]
+interval = 1.0
+"""
+
+
+def test_every_contact_pair_is_checked():
+    """Only the first block's pairs used to be checked. Here the failing pairs are an inlet's
+    material with itself and the first block's material on the second wall material (e = 0.1
+    at 0.5 t_R, over-damped by a third); the five other pairs (e = 0.98) pass. Each is named,
+    with the largest step that passes; force=True builds the simulation and keeps the rows."""
+    dt = 0.5 * sw.rayleigh_time(SANDPILE, 10.0)
+    scene = parse_scene(MIXED_SCENE.format(dt=dt), source="mixed.toml")
+    with pytest.raises(TimeStepError) as err:
+        Simulation(scene)
+    failing = {"particle-particle alumina2 (R = 0.003 m) - alumina2 (R = 0.003 m)",
+               "particle-wall alumina (R = 0.003 m) on rubber wall"}
+    assert {r["pair"] for r in err.value.rows} == failing
+    msg = str(err.value)
+    assert "2 of 7 contact pair(s)" in msg
+    for label in failing:
+        assert label + ": e = " in msg
+    assert msg.count("largest step within tolerance") == 2
+    assert isinstance(err.value, SceneError)              # the CLI's exit 2
+    sim = Simulation(scene, force=True)
+    assert len(sim.impact_rows) == 7
+    assert {r["pair"] for r in sim.impact_rows if not r["passed"]} == failing
+    good = err.value.suggested_dt
+    assert all(r["passed"] for r in Simulation(scene, dt=good).impact_rows)
+
+
+def test_impact_check_is_cached(monkeypatch):
+    """Each distinct pair is measured once per process: a second simulation of the same scene
+    at the same step runs no micro-impact."""
+    calls = []
+    real = sw.run_impact
+    monkeypatch.setattr(ic, "_CACHE", {})
+    monkeypatch.setattr(sw, "run_impact", lambda *a, **k: calls.append(1) or real(*a, **k))
+    Simulation(load_scene("sandpile"))
+    assert len(calls) == 2 * len(ic.CHECK_PHASES)           # alumina-alumina, alumina-glass
+    Simulation(load_scene("sandpile"))
+    assert len(calls) == 2 * len(ic.CHECK_PHASES)
 
 
 # ------------------------------------------------------------------------------------------
 # time step on a dense bed
 # ------------------------------------------------------------------------------------------
 
+BED_ACCEPTED = (0.05, 0.2, 0.5)      # 0.05 t_R is the reference
+BED_REFUSED = (1.0, 2.0, 3.0)
+
+
 @pytest.fixture(scope="module")
 def bed_scan(tmp_path_factory):
-    """tests/scenes/dense_box.toml (424 soft spheres thrown into a box), first 0.01 s."""
+    """tests/scenes/dense_box.toml (424 soft spheres thrown into a box), first 0.01 s; a step
+    refused at start-up is recorded as its TimeStepError."""
     import pathlib
     scene = load_scene(str(pathlib.Path(__file__).parent / "scenes" / "dense_box.toml"))
     t_r = Simulation(scene).timestep.rayleigh
     T = 0.01
     out = {}
-    for frac in (0.05, 0.2, 1.0, 2.0, 3.0):
+    for frac in BED_ACCEPTED + BED_REFUSED:
         dt = frac * t_r
-        sim = Simulation(scene, dt=dt)
         try:
-            s = run_simulation(sim, int(round(T / dt)), None, log=lambda *a: None,
-                               write_frames=False)
-            f = sim.gather_frame()
-            out[frac] = {"stopped": False, "com": f["position"].mean(axis=0),
-                         "ke": s.last_diagnostics["total_kinetic_energy"],
-                         "overlap": s.last_diagnostics["max_overlap_ratio"]}
-        except InstabilityError as exc:
-            out[frac] = {"stopped": True, "reason": str(exc)}
+            sim = Simulation(scene, dt=dt)
+        except TimeStepError as exc:
+            out[frac] = {"refused": exc, "dt": dt}
+            continue
+        s = run_simulation(sim, int(round(T / dt)), None, log=lambda *a: None,
+                           write_frames=False)
+        f = sim.gather_frame()
+        out[frac] = {"refused": None, "com": f["position"].mean(axis=0),
+                     "ke": s.last_diagnostics["total_kinetic_energy"],
+                     "overlap": s.last_diagnostics["max_overlap_ratio"]}
     print("\ndense bed (dense_box.toml, 0.01 s):")
     for frac, r in out.items():
-        print(f"  dt = {frac} t_R: " + ("stopped: " + r["reason"][:90] if r["stopped"] else
-              f"COM {np.round(r['com'], 5)}, KE {r['ke']:.4g} J, overlap {r['overlap']:.3g}"))
+        print(f"  dt = {frac} t_R: " + (f"refused: {str(r['refused'])[:120]}" if r["refused"]
+              else f"COM {np.round(r['com'], 6)}, KE {r['ke']:.6g} J, overlap {r['overlap']:.3g}"))
     return out
 
 
-def test_dense_bed_accurate_or_stopped(bed_scan):
-    """Against the 0.05 t_R reference: the centre of mass within 1 mm (0.4 radius) and the
-    kinetic energy within 20 %, or the run was stopped."""
+def test_dense_bed_accurate_or_refused(bed_scan):
+    """Up to 0.5 t_R the bed runs and its centre of mass agrees with the 0.05 t_R run within
+    20 um (0.008 radius; measured 7 um at 0.5 t_R) and its kinetic energy within 0.05 %
+    (measured 0.009 %). From 1 t_R the start-up check refuses the step (at 1 t_R the
+    soft-soft impact at 2 m/s comes back 11 % off) and names a step that it accepts."""
     ref = bed_scan[0.05]
-    assert not ref["stopped"]
-    assert not bed_scan[0.2]["stopped"]
-    for frac, r in bed_scan.items():
-        if r["stopped"]:
-            assert "t_Rayleigh" in r["reason"]
-            continue
-        assert np.max(np.abs(r["com"] - ref["com"])) < 1e-3, frac
-        assert abs(r["ke"] - ref["ke"]) < 0.2 * ref["ke"], frac
+    assert ref["refused"] is None
+    for frac in BED_ACCEPTED[1:]:
+        r = bed_scan[frac]
+        assert r["refused"] is None, (frac, str(r["refused"]))
+        assert np.max(np.abs(r["com"] - ref["com"])) < 2e-5, frac
+        assert abs(r["ke"] - ref["ke"]) < 5e-4 * ref["ke"], frac
+        assert r["overlap"] < 0.02
+    for frac in BED_REFUSED:
+        ex = bed_scan[frac]["refused"]
+        assert ex is not None, frac
+        assert "particle-particle soft (R = 0.0025 m) - soft (R = 0.0025 m): e = " in str(ex)
+        assert ex.suggested_dt is not None and ex.suggested_dt < bed_scan[frac]["dt"]
 
 
 # ------------------------------------------------------------------------------------------
@@ -444,7 +651,9 @@ def test_overlap_detector():
 
 
 def test_energy_detector():
-    r = collide(SETUP, 1.0, 6.0, "pp", 0.5)
+    """6 t_R: refused at start-up (above max_dt_ratio); forced, the energy monitor stops it."""
+    assert collide(SETUP, 1.0, 6.0, "pp", 0.5)["refused"]
+    r = collide(SETUP, 1.0, 6.0, "pp", 0.5, force=True)
     assert r["stopped"] and "energy rose" in r["reason"] and "energy_growth" in r["reason"]
 
 
@@ -467,6 +676,14 @@ def test_max_dt_ratio_default_and_value():
     assert parse_scene(text).stability.max_dt_ratio == 10.0
 
 
+def test_max_energy_gain_default_and_invalid():
+    assert load_scene("two-spheres").stability.max_energy_gain == 1e-3
+    text = embedded_scene_text("two-spheres").replace(
+        "[output]", "[stability]\nmax_energy_gain = 0\n\n[output]", 1)
+    with pytest.raises(SceneError, match=r"s.toml: stability.max_energy_gain = 0: must be > 0"):
+        parse_scene(text, source="s.toml")
+
+
 @pytest.mark.parametrize("value,needle", [
     ("0", "stability.max_dt_ratio = 0: must be > 0"),
     ("-1.5", "stability.max_dt_ratio = -1.5: must be > 0"),
@@ -487,9 +704,13 @@ def test_dt_above_ceiling_needs_force(tmp_path):
     assert "6.04 x the Rayleigh time" in out.stderr
     assert "stability.max_dt_ratio = 3" in out.stderr and "--force" in out.stderr
     assert "Traceback" not in out.stderr
+    # forced: the step runs; in one step of 1e-5 s the spheres, 0.1 mm apart and closing at
+    # 2 m/s, come 0.02 mm closer and do not touch, so nothing can go unstable: exit 0
     forced = pdem("run", "two-spheres", "--dt", 1e-5, "--steps", 1, "--force", "--no-frames",
                   "--out", "o", cwd=tmp_path)
-    assert forced.returncode in (0, 3), forced.stderr
+    assert forced.returncode == 0, forced.stderr
+    assert "above stability.max_dt_ratio = 3: running because of --force" in forced.stdout
+    assert "over the limits: running because of --force" in forced.stdout
     below = pdem("run", "two-spheres", "--dt", 4e-6, "--steps", 1, "--no-frames", "--out", "o",
                  cwd=tmp_path)                       # 2.4 t_R: under the ceiling, but ...
     # ... the start-up impact check measures what this step does to a 2 m/s impact and refuses
@@ -502,9 +723,21 @@ def test_dt_above_ceiling_needs_force(tmp_path):
 
 
 def test_scene_can_raise_the_ceiling(tmp_path):
-    text = embedded_scene_text("two-spheres").replace(
-        "[output]", "[stability]\nmax_dt_ratio = 10\nmax_restitution_error = 100\n\n[output]", 1)
+    """The scene's own limits replace the defaults: with the ceiling and the restitution limit
+    raised, the energy created by the 6 t_R impact (e = 19.6 at 2 m/s) still refuses the step;
+    with max_energy_gain raised too it runs (one step, the spheres do not touch: exit 0)."""
+    raised = "[stability]\nmax_dt_ratio = 10\nmax_restitution_error = 100\n"
+    text = embedded_scene_text("two-spheres").replace("[output]", raised + "\n[output]", 1)
     (tmp_path / "c.toml").write_text(text)
     out = pdem("run", "c.toml", "--dt", 1e-5, "--steps", 1, "--no-frames", "--out", "o",
                cwd=tmp_path)
-    assert out.returncode in (0, 3), out.stderr
+    assert out.returncode == 2, out.stderr
+    assert "of its kinetic energy created" in out.stderr
+    assert "stability.max_energy_gain = 0.001" in out.stderr
+    text = embedded_scene_text("two-spheres").replace(
+        "[output]", raised + "max_energy_gain = 1e6\n\n[output]", 1)
+    (tmp_path / "c.toml").write_text(text)
+    out = pdem("run", "c.toml", "--dt", 1e-5, "--steps", 1, "--no-frames", "--out", "o",
+               cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert "impact check at 2 m/s: " + ALUMINA_PP + ": e = 19.55" in out.stdout
