@@ -197,6 +197,28 @@ def test_bad_options(tmp_path, args, needle):
     assert_input_error(pdem("run", "two-spheres", *args, "--out", "o", cwd=tmp_path), needle)
 
 
+def test_refused_step_names_the_pair_and_a_step_that_runs(tmp_path):
+    """dt = 4e-6 s (2.4 t_Rayleigh) is under the max_dt_ratio ceiling, but the head-on impact at
+    2 m/s comes back with e = 1.29 (energy created): exit 2 naming the pair, its error and the
+    largest step that passes. That step runs the scene's own impact (contact onset at a place
+    in the step that the check does not sample) to a restitution within the check's 10 % of
+    0.98 and without creating energy: KE_after / KE_before = e^2 (centre-of-mass frame)."""
+    out = pdem("run", "two-spheres", "--dt", 4e-6, "--no-frames", "--out", "o", cwd=tmp_path)
+    assert_input_error(out, "dt = 4e-06 s mis-resolves a 2 m/s impact of 1 of 1 contact pair(s)",
+                       "particle-particle alumina (R = 0.003 m) - alumina (R = 0.003 m): e = ",
+                       "of its kinetic energy created", "largest step within tolerance",
+                       "--force")
+    good = float(re.search(r"Use dt <= ([0-9.e+-]+) s", out.stderr).group(1))
+    assert good < 4e-6
+    ok = pdem("run", "two-spheres", "--dt", good, "--no-frames", "--out", "g", cwd=tmp_path)
+    assert ok.returncode == 0, ok.stderr
+    rows = read_csv(tmp_path / "g" / "diagnostics.csv")
+    assert int(rows[-1]["contacts"]) == 0 and float(rows[-1]["time"]) > 1e-4   # impact over
+    ke0, ke1 = float(rows[0]["total_kinetic_energy"]), float(rows[-1]["total_kinetic_energy"])
+    e = math.sqrt(ke1 / ke0)
+    assert abs(e - 0.98) <= 0.1 * 0.98 and ke1 <= ke0, e
+
+
 # ------------------------------------------------------------------------------------------
 # unstable runs: exit 3
 # ------------------------------------------------------------------------------------------

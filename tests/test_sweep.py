@@ -196,3 +196,25 @@ def test_sweep_under_mpiexec(tmp_path):
     run = next((tmp_path / "sw" / "runs").iterdir())
     assert (run / "scene.toml").is_file() and (run / "diagnostics.csv").is_file()
     assert "2 rank(s)" in (run / "run.log").read_text()
+
+
+def test_sweep_records_refused_settings(tmp_path):
+    """A step that pdem's start-up check refuses (here 2.5 t_R: the impacts at 1 m/s are
+    mis-resolved) is a row with refused = true and the refusal as its reason; its scene part is
+    not run, its micro-benchmarks still are, and the sweep finishes (exit 0)."""
+    (tmp_path / "small.toml").write_text(SMALL_SCENE)
+    out = pdem("sweep", "small.toml", "--reduction", "10", "--dt-fraction", "0.2,2.5",
+               "--duration", "0.001", "--out", "sw", cwd=tmp_path)
+    assert out.returncode == 0, (out.stdout, out.stderr)
+    fine, coarse = read_csv(tmp_path / "sw" / "sweep.csv")
+    assert fine["refused"] == "false" and float(fine["wall_seconds"]) > 0
+    assert coarse["refused"] == "true" and coarse["wall_seconds"] == ""
+    assert coarse["reason"].startswith("refused at start-up: dt = ")
+    assert "mis-resolves a 1 m/s impact" in coarse["reason"]
+    assert "largest step within tolerance" in coarse["reason"]
+    assert coarse["within_tolerance"] == "false"
+    assert float(coarse["restitution_error"]) > 0.1       # what the step does, still measured
+    assert not (tmp_path / "sw" / "runs" / f"r10_dt{float(coarse['dt']):.3g}").exists()
+    md = (tmp_path / "sw" / "sweep.md").read_text()
+    assert "pdem refuses the coarser step at start-up" in md
+    assert "| refused |" in md and "no: refused at start-up" in md
