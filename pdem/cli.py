@@ -86,8 +86,9 @@ def _build_parser() -> argparse.ArgumentParser:
                         "folder unless --out is given")
     r.add_argument("--force", action="store_true",
                    help="run even if dt exceeds [stability] max_dt_ratio x t_Rayleigh or the "
-                        "start-up impact check finds the restitution off by more than "
-                        "[stability] max_restitution_error")
+                        "start-up impact check finds the restitution of some contact pair off "
+                        "by more than [stability] max_restitution_error or energy created "
+                        "beyond max_energy_gain (library: Simulation(..., force=True))")
 
     q = sub.add_parser("params", help="print the calibration table (stiffness, damping, time-step limits)")
     q.add_argument("scene", nargs="?", default="sandpile")

@@ -30,7 +30,9 @@ else is set up:
 
 A refusal raises :class:`TimeStepError`, a :class:`pdem.scene.SceneError` (``pdem run``: exit
 2), naming each failing pair, its error, the largest step at which that pair passes and the
-largest step at which every pair passes (found by bisection on dt with the same impacts; the
+largest step at which every pair passes, both found by bisection on dt with the same impacts
+(halving until a step passes, then bisecting between it and the last failing one: the error
+need not grow monotonically with dt, so this is the largest passing step of that bracket; the
 number printed is exactly the one checked). ``pdem run --force`` / ``Simulation(...,
 force=True)`` runs anyway (the measured rows are still reported).
 
@@ -39,8 +41,11 @@ Why: velocity Verlet with a few steps per contact mis-damps collisions or create
 0.5 t_R as 0.066) without any overlap or energy alarm of a large scene firing.
 
 Cost: each distinct (pair, contact settings, speed, dt) is measured once per process and
-cached; on the default sandpile (one particle kind, one wall material) the check is 10 micro-
-impacts of about 10 steps each.
+cached. On the default sandpile (one particle kind, one wall material: 10 micro-impacts of
+about 10 steps each) it adds 0.17 s to building the Simulation (0.5 s in a fresh process,
+which also loads the micro-runs' compiled kernels), against 2.5 s for building it without the
+check (2-core machine under load, 2026-12-17); a refusal adds the bisection (0.5 to 4 s
+measured in tests/test_extremes.py).
 """
 from __future__ import annotations
 
@@ -54,14 +59,14 @@ from .scene import Interaction, Material, SceneError
 # the surfaces start apart (pdem.sweep.impact_scene_text); five evenly spaced places.
 CHECK_PHASES = (0.0, 0.2, 0.4, 0.6, 0.8)
 
-# The default of [stability] max_energy_gain (pdem.scene), the kinetic energy a passive contact
-# may appear to gain, as a fraction of what it brought: the elastic limit (e = 1) leaves
-# velocity Verlet an energy error of either sign that shrinks with the steps per contact;
-# measured on the sandpile's alumina at reduction 10, 3 m/s, e = 1, worst of three phases:
-# |gain| <= 1.4e-4 at 0.2 t_Rayleigh, 5e-4 at 0.5 t_R, 4.7e-3 at 0.95 t_R. 1e-3 accepts the
-# integration error of a resolved elastic contact and refuses a contact that comes back with
-# more energy than that.
-BISECTION_RATIO = 1.02     # the suggested step is within 2 % of the largest passing one
+# Why [stability] max_energy_gain (pdem.scene) defaults to 1e-3 of the impact's kinetic
+# energy: the elastic limit (e = 1) leaves velocity Verlet an energy error of either sign that
+# shrinks with the steps per contact; measured on the sandpile's alumina at reduction 10,
+# 3 m/s, e = 1, worst of three phases: |gain| <= 1.4e-4 at 0.2 t_Rayleigh, 5e-4 at 0.5 t_R,
+# 4.7e-3 at 0.95 t_R. 1e-3 accepts the integration error of a resolved elastic contact and
+# refuses a contact that comes back with more energy than that.
+
+BISECTION_RATIO = 1.02     # bisection ends when the passing and the failing step are 2 % apart
 SEARCH_FLOOR = 1e-3        # give up looking below 1e-3 of the refused step
 
 _CACHE: dict = {}
@@ -69,8 +74,8 @@ _CACHE: dict = {}
 
 class TimeStepError(SceneError):
     """The time step is refused at start-up (exit 2). ``rows``: the failing pairs (dicts of
-    :func:`impact_check`), ``suggested_dt``: the largest step [s] at which every pair passes
-    the check (None when none was found)."""
+    :func:`impact_check`), ``suggested_dt``: the step [s] found by bisection at which every
+    pair passes the check (None when none was found)."""
 
     def __init__(self, message: str, rows: list, suggested_dt: Optional[float]):
         super().__init__(message)

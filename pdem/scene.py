@@ -246,7 +246,7 @@ class StabilitySettings:
     max_overlap_ratio: float = 0.05  # overlap / smaller radius that stops the run (exit 3)
     energy_growth: float = 0.05      # allowed rise of kinetic + gravitational energy, as a
                                      # fraction of the energy the scene can supply (exit 3)
-    max_dt_ratio: float = 3.0        # dt / t_Rayleigh above which `pdem run` refuses to start
+    max_dt_ratio: float = 3.0        # dt / t_Rayleigh above which a Simulation refuses to start
     max_restitution_error: float = 0.1  # start-up impact check (pdem.impactcheck) limit
                                      # without --force (exit 2)
     max_energy_gain: float = 1e-3    # kinetic energy an impact of the start-up check may gain,

@@ -543,6 +543,9 @@ def start_up_refusal(scene, reduction: float, dt: float) -> str:
     return ""
 
 
+REFUSED_NOTE = "scene not run where pdem refuses the step at start-up"
+
+
 def _not_run(note: str) -> dict:
     return {"scene_steps": 0, "wall_seconds": math.nan, "stable_scene": True,
             "reason_scene": "", "angle_of_repose": math.nan, "angle_note": note,
@@ -558,7 +561,7 @@ def run_scene_inprocess(scene, reduction: float, dt: float, n_steps: int, out_di
     try:
         sim = Simulation(scaled, dt=float(dt))
     except TimeStepError as exc:
-        return dict(_not_run("refused at start-up"), refused_scene=str(exc))
+        return dict(_not_run(REFUSED_NOTE), refused_scene=str(exc))
     t0 = time.perf_counter()
     stable, reason = True, ""
     try:
@@ -1041,7 +1044,7 @@ def sweep(scene_source: str, reductions, steps, *, duration=None, ranks=1, tol=N
             refusal = start_up_refusal(scene, red, dt)
             if refusal:
                 log(f"  refused at start-up: {_short(refusal)}")
-                col = dict(_not_run("refused at start-up"), refused_scene=refusal)
+                col = dict(_not_run(REFUSED_NOTE), refused_scene=refusal)
             elif run_scene:
                 log(f"  scene {scene.name}: {n_steps} steps to t = {n_steps * dt:.4g} s ...")
                 if ranks > 1:
