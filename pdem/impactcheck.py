@@ -4,7 +4,8 @@ Every :class:`pdem.simulation.Simulation` runs :func:`check_time_step` when it i
 ``pdem run``, library runs, in-process sweeps and studies all go through it), before anything
 else is set up:
 
-1. a step above ``[stability] max_dt_ratio`` Rayleigh times is refused;
+1. a step above ``[stability] max_dt_ratio`` Rayleigh times is refused (unless no pair can
+   touch: a lone sphere without walls);
 2. for every pair that can touch, one head-on impact at ``simulation.max_impact_speed`` is
    simulated through pdem itself (the micro-benchmark of :mod:`pdem.sweep`: same kernels, the
    run's dt, stiffness reduction and contact model, including the rolling model and the pair's
@@ -280,6 +281,8 @@ def check_time_step(scene, timestep, *, force: bool = False, log=None) -> list:
     Returns the rows of :func:`impact_check` (empty when the scene has no pair to test).
     Raises :class:`TimeStepError` on a refused step unless ``force``; with ``force`` a refused
     step is reported through ``log`` and run."""
+    if not contact_pairs(scene):
+        return []           # nothing can touch: no contact for the step to resolve
     dt = float(timestep.dt)
     ceiling = scene.stability.max_dt_ratio
     limit = scene.stability.max_restitution_error
