@@ -113,8 +113,9 @@ def _build_parser() -> argparse.ArgumentParser:
                         "folder unless --out is given")
     r.add_argument("--force", action="store_true",
                    help="run even if dt exceeds [stability] max_dt_ratio x t_Rayleigh or the "
-                        "start-up impact check finds the restitution off by more than "
-                        "[stability] max_restitution_error")
+                        "start-up impact check finds the restitution of some contact pair off "
+                        "by more than [stability] max_restitution_error or energy created "
+                        "beyond max_energy_gain (library: Simulation(..., force=True))")
 
     q = sub.add_parser("params", help="print the calibration table (stiffness, damping, time-step limits)")
     q.add_argument("scene", nargs="?", default="sandpile")
@@ -204,41 +205,20 @@ def _cmd_run(args, out, comm) -> int:
             raise UsageError(f"--dt = {args.dt:g} s differs from the checkpoint's dt = "
                              f"{ck.state['dt']!r} s; a continuation must keep the time step "
                              "(leave --dt out)")
+    # the time step is checked as the simulation is built (pdem.impactcheck: max_dt_ratio
+    # ceiling and every contact pair's impact); a refusal is a SceneError (exit 2)
+    from .impactcheck import format_rows
     sim = Simulation(scene, comm, dt=args.dt, log=say,
-                     restart=ck.state if ck is not None else None)
+                     restart=ck.state if ck is not None else None,
+                     force=getattr(args, "force", False))
     if ck is not None:
         try:
             restore_insertion(sim, ck.state)
         except CheckpointError as exc:
             raise UsageError(f"cannot restart: {args.restart}: {exc}") from None
     setup = time.perf_counter() - t0
-    # hard ceiling on dt ([stability] max_dt_ratio x t_Rayleigh), lifted only by --force
-    _ceiling = scene.stability.max_dt_ratio
-    _ratio = sim.timestep.dt / sim.timestep.rayleigh
-    # floor: a Hertz impact lasts a few t_Rayleigh, so below MIN_DT_FRACTION x t_Rayleigh it
-    # takes thousands of steps; much further down the start-up impact check exhausts its step
-    # budget (pdem.sweep.run_impact) after minutes and the run itself would crawl
-    from .scene import MIN_DT_FRACTION
-    if _ratio < MIN_DT_FRACTION:
-        raise UsageError(f"dt = {sim.timestep.dt:.3g} s is {_ratio:.3g} x the Rayleigh time "
-                         f"{sim.timestep.rayleigh:.3g} s, below the smallest supported "
-                         f"{MIN_DT_FRACTION:g} x t_Rayleigh = "
-                         f"{MIN_DT_FRACTION * sim.timestep.rayleigh:.3g} s (simulation.dt or --dt)")
-    if _ratio > _ceiling and not getattr(args, "force", False):
-        raise UsageError(f"dt = {sim.timestep.dt:.3g} s is {_ratio:.2f} x the Rayleigh time "
-                         f"{sim.timestep.rayleigh:.3g} s, above the ceiling stability.max_dt_ratio = "
-                         f"{_ceiling:g}; pass --force to run it anyway, or choose dt <= "
-                         f"{_ceiling * sim.timestep.rayleigh:.3g} s")
-    # start-up impact check (pdem.impactcheck): what this dt does to one collision
-    from .impactcheck import format_rows, impact_check
-    impacts = impact_check(scene, sim.timestep.dt)
-    limit = scene.stability.max_restitution_error
-    bad = [r for r in impacts if not r["error"] <= limit]
-    if bad and not getattr(args, "force", False):
-        raise UsageError(
-            f"dt = {sim.timestep.dt:.3g} s mis-resolves a {impacts[0]['speed']:g} m/s impact: "
-            f"{format_rows(bad)}; the limit is stability.max_restitution_error = {limit:g}. "
-            "Use a smaller dt (python -m pdem sweep shows the trade) or pass --force")
+    impacts = sim.impact_rows
+    bad = [r for r in impacts if not r["passed"]]
     ts = sim.timestep
     if args.steps is not None:
         n_steps = args.steps
@@ -284,7 +264,8 @@ def _cmd_run(args, out, comm) -> int:
         f"({ts.geometric:.3e} s)")
     if impacts:
         say(f"  impact check at {impacts[0]['speed']:g} m/s: {format_rows(impacts)}"
-            + ("  (over the limit: running because of --force)" if bad else ""))
+            + (f"  ({len(bad)} pair(s) over the limits: running because of --force)"
+               if bad else ""))
     for w in ts.warnings():
         say(f"  warning: {w}")
     say(f"  {n_steps} steps to t = {(sim.step + n_steps) * ts.dt:.4g} s; output in {out_dir}; "
