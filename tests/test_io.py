@@ -65,7 +65,18 @@ def parse_xmf(path: Path):
     coll = domain.find("Grid")
     assert coll.get("GridType") == "Collection"
     assert coll.get("CollectionType") == "Temporal"
-    return coll.findall("Grid")
+    frames = coll.findall("Grid")
+    # every frame a spatial collection (with its Time) of one Uniform grid, or none when empty
+    for fr in frames:
+        assert (fr.get("GridType"), fr.get("CollectionType")) == ("Collection", "Spatial")
+        assert fr.find("Time") is not None and len(fr.findall("Grid")) <= 1
+    return frames
+
+
+def n_points(frame) -> int:
+    """Particles of one frame of parse_xmf: the Uniform grid's topology size, 0 without a grid."""
+    g = frame.find("Grid")
+    return 0 if g is None else int(g.find("Topology").get("NumberOfElements"))
 
 
 # ------------------------------------------------------------------ XDMF / HDF5
@@ -94,8 +105,9 @@ def test_xdmf_round_trip(tmp_path):
     }
     with h5py.File(tmp_path / "particles.h5", "r") as h5:
         for g, step, t, n, fields in zip(grids, steps, times, counts, written):
-            assert g.get("GridType") == "Uniform"
             assert float(g.find("Time").get("Value")) == t  # exact (repr)
+            g = g.find("Grid")
+            assert g.get("GridType") == "Uniform"
             topo = g.find("Topology")
             assert topo.get("TopologyType") == "Polyvertex"
             assert int(topo.get("NumberOfElements")) == n
@@ -140,11 +152,9 @@ def test_xdmf_empty_frame(tmp_path):
     assert len(grids) == 2
     g = grids[1]
     assert float(g.find("Time").get("Value")) == 0.5
-    assert g.find("Topology").get("NumberOfElements") == "0"
-    for item in g.iter("DataItem"):
-        assert item.get("Format") == "XML"
-        assert item.get("Dimensions").split()[0] == "0"
-        assert not (item.text or "").strip()
+    # the empty frame: its Time and nothing else (no grid, no zero-size DataItem: see pdem.io.xdmf)
+    assert [c.tag for c in g] == ["Time"]
+    assert n_points(grids[0]) == 4
     with h5py.File(tmp_path / "particles.h5", "r") as h5:
         assert h5["frames/000001/position"].shape == (0, 3)
         assert h5["frames/000001/id"].dtype == np.int64
@@ -207,7 +217,7 @@ def test_xdmf_fresh_and_append(tmp_path):
     w2.write_frame(20, 0.2, make_fields(9, seed=7))
     grids = parse_xmf(tmp_path / "particles.xmf")
     assert [float(g.find("Time").get("Value")) for g in grids] == [0.0, 0.1, 0.2]
-    assert grids[2].find("Topology").get("NumberOfElements") == "9"
+    assert n_points(grids[2]) == 9
     with h5py.File(tmp_path / "particles.h5", "r") as h5:
         assert sorted(h5["frames"]) == ["000000", "000010", "000020"]
         assert h5["frames/000020/position"].shape == (9, 3)
@@ -220,7 +230,7 @@ def test_xdmf_fresh_and_append(tmp_path):
     # rewriting an existing step replaces it
     w3.write_frame(0, 0.0, make_fields(6))
     grids = parse_xmf(tmp_path / "particles.xmf")
-    assert len(grids) == 1 and grids[0].find("Topology").get("NumberOfElements") == "6"
+    assert len(grids) == 1 and n_points(grids[0]) == 6
 
 
 def test_field_validation(tmp_path):
@@ -509,6 +519,12 @@ def _vtk_point_array_names(obj):
     return {pd.GetArrayName(i) for i in range(pd.GetNumberOfArrays())}
 
 
+def _single_block(obj):
+    """The frame's grid: each XDMF frame is a spatial collection of one grid (pdem.io.xdmf)."""
+    assert obj.IsA("vtkMultiBlockDataSet") and obj.GetNumberOfBlocks() == 1
+    return obj.GetBlock(0)
+
+
 @needs_vtk
 def test_vtk_reads_xdmf(tmp_path):
     import vtk
@@ -526,7 +542,7 @@ def test_vtk_reads_xdmf(tmp_path):
     assert list(ts) == times
     for n, t, k in zip(counts, times, range(3)):
         reader.UpdateTimeStep(t)
-        out = reader.GetOutputDataObject(0)
+        out = _single_block(reader.GetOutputDataObject(0))
         assert out.GetNumberOfPoints() == n
         assert out.GetNumberOfCells() == n
         assert out.GetCellType(0) == vtk.VTK_POLY_VERTEX or out.GetCellType(0) == vtk.VTK_VERTEX

@@ -6,11 +6,16 @@ ParaView: Debian's ``paraview`` + ``python3-paraview`` packages (``pvpython``) a
 particles.xmf with ParaView's XDMF 3 reader and particles.pvd with its PVD reader, checks point
 counts, time steps and array names against the HDF5 file, and renders the spheres (glyphs scaled
 by radius) with the walls to a PNG.
+
+The README's own run (the embedded sandpile, which pours from an inlet, so its first frame holds 0
+particles) is opened reader by reader: both XDMF 3 readers, the legacy XDMF reader, what
+``OpenDataFile`` picks, and the PVD reader, stepping through every time step, empty ones included.
 """
 from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -21,6 +26,7 @@ import h5py
 import numpy as np
 import pytest
 
+import pdem
 from pdem.io import read_pvd
 
 HERE = Path(__file__).parent
@@ -159,7 +165,9 @@ def test_vtk_wheel_reads_a_two_rank_run(two_rank_run):
     assert list(ts) == times
     for t, n in zip(times, counts):
         reader.UpdateTimeStep(t)
-        grid = reader.GetOutputDataObject(0)
+        blocks = reader.GetOutputDataObject(0)  # each frame: a spatial collection of one grid
+        assert blocks.IsA("vtkMultiBlockDataSet") and blocks.GetNumberOfBlocks() == 1
+        grid = blocks.GetBlock(0)
         assert grid.GetNumberOfPoints() == n
         pd = grid.GetPointData()
         assert set(NAMES) <= {pd.GetArrayName(i) for i in range(pd.GetNumberOfArrays())}
@@ -175,3 +183,107 @@ def test_vtk_wheel_reads_a_two_rank_run(two_rank_run):
         assert set(NAMES) <= {pd.GetArrayName(i) for i in range(pd.GetNumberOfArrays())}
         rank = pd.GetArray("rank")
         assert {int(rank.GetValue(i)) for i in range(n)} <= {0, 1}
+
+
+# Every reader ParaView 5.11 offers for .xmf (by name, plus the one File > Open / OpenDataFile
+# picks) and the PVD reader: each reads every time step and, at each, runs the README's Glyph.
+# "START" is printed before each reader so that a process abort names the reader that caused it.
+PV_READERS_SCRIPT = textwrap.dedent('''
+    import json, sys
+    from paraview.simple import *
+
+    out = sys.argv[1]
+    xmf, pvd = out + "/particles.xmf", out + "/particles.pvd"
+    makers = {
+        "Xdmf3ReaderS": lambda: Xdmf3ReaderS(FileName=[xmf]),
+        "Xdmf3ReaderT": lambda: Xdmf3ReaderT(FileName=[xmf]),
+        "XDMFReader": lambda: XDMFReader(FileNames=[xmf]),
+        "OpenDataFile": lambda: OpenDataFile(xmf),
+        "PVDReader": lambda: PVDReader(FileName=pvd),
+    }
+    for key, make in makers.items():
+        print("START " + key, flush=True)
+        reader = make()
+        glyph = Glyph(Input=reader, GlyphType="Sphere")
+        glyph.ScaleArray = ["POINTS", "radius"]
+        glyph.ScaleFactor = 2.0
+        glyph.GlyphMode = "All Points"
+        glyph.GlyphType.ThetaResolution = 8
+        glyph.GlyphType.PhiResolution = 8
+        res = {"reader": reader.GetXMLName(), "times": list(reader.TimestepValues),
+               "counts": [], "arrays": [], "glyph_points": []}
+        for t in res["times"]:
+            reader.UpdatePipeline(t)
+            res["counts"].append(reader.GetDataInformation().GetNumberOfPoints())
+            res["arrays"].append(sorted(reader.PointData.keys()))
+            glyph.UpdatePipeline(t)
+            res["glyph_points"].append(glyph.GetDataInformation().GetNumberOfPoints())
+        print("PVREADER " + key + " " + json.dumps(res), flush=True)
+        Delete(glyph)
+        Delete(reader)
+''')
+
+SANDPILE_STEPS = 30
+SANDPILE_FRAME_EVERY = 10
+
+
+@pytest.fixture(scope="module")
+def sandpile_run(tmp_path_factory):
+    """The README's quickstart (the embedded sandpile on 2 ranks), cut to 30 steps, with a frame
+    every 10 steps in XDMF and VTU: the first frame (t = 0) is empty, the inlet's first batch
+    appears at the next one."""
+    why = paraview_missing()
+    if why:
+        pytest.skip(why)
+    tmp = tmp_path_factory.mktemp("pv_sandpile")
+    text = (Path(pdem.__file__).parent / "scenes" / "sandpile.toml").read_text()
+    dt = float(re.search(r"^dt = ([0-9.e+-]+)", text, flags=re.M).group(1))
+    text, n_sub = re.subn(r"^interval = .*$",
+                          f'interval = {SANDPILE_FRAME_EVERY * dt!r}\nformats = ["xdmf", "vtu"]',
+                          text, flags=re.M)
+    assert n_sub == 1 and "formats" not in text.split("formats = [", 1)[1].split("\n", 1)[1]
+    scene = tmp / "sandpile.toml"
+    scene.write_text(text)
+    out = tmp / "out"
+    proc = subprocess.run([str(MPIEXEC), "-n", "2", sys.executable, "-m", "pdem", "run",
+                           str(scene), "--steps", str(SANDPILE_STEPS), "--out", str(out)],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    with h5py.File(out / "particles.h5", "r") as f:
+        groups = sorted(f["frames"], key=int)
+        steps = [int(f["frames"][g].attrs["step"]) for g in groups]
+        times = [float(f["frames"][g].attrs["time"]) for g in groups]
+        counts = [int(f["frames"][g].attrs["n"]) for g in groups]
+    assert steps == list(range(0, SANDPILE_STEPS + 1, SANDPILE_FRAME_EVERY))
+    # the case under test: an empty first frame, then the poured particles
+    assert counts[0] == 0 and min(counts[1:]) > 0, counts
+    return out, times, counts
+
+
+def test_paraview_opens_every_frame_of_the_readme_run_in_every_reader(sandpile_run, tmp_path):
+    out, times, counts = sandpile_run
+    script = tmp_path / "readers.py"
+    script.write_text(PV_READERS_SCRIPT)
+    cmd = ["pvpython", "--force-offscreen-rendering", str(script), str(out)]
+    if shutil.which("xvfb-run"):
+        cmd = ["xvfb-run", "-a", "-s", "-screen 0 1024x768x24"] + cmd
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    started = [ln.split()[1] for ln in proc.stdout.splitlines() if ln.startswith("START ")]
+    results = {ln.split()[1]: json.loads(ln.split(" ", 2)[2])
+               for ln in proc.stdout.splitlines() if ln.startswith("PVREADER ")}
+    assert proc.returncode == 0 and len(results) == 5, (
+        f"pvpython exit {proc.returncode}; readers started {started}, finished {sorted(results)}\n"
+        + proc.stdout[-2000:] + proc.stderr[-3000:])
+    # the legacy reader used to log "Failed to read data" for every empty frame
+    assert "ERR|" not in proc.stderr and "XDMF Error" not in proc.stderr, proc.stderr[-3000:]
+    assert results["OpenDataFile"]["reader"] in ("Xdmf3ReaderS", "Xdmf3ReaderT", "XdmfReader")
+    for key, r in results.items():
+        assert r["times"] == pytest.approx(times, rel=1e-12, abs=0), key
+        assert r["counts"] == counts, key
+        for n, names, glyph_points in zip(counts, r["arrays"], r["glyph_points"]):
+            if n:
+                assert set(NAMES) - {"f", "rank"} <= set(names), (key, names)
+                # vtkSphereSource: theta (phi - 2) + 2 = 50 points per sphere at 8 x 8
+                assert glyph_points == 50 * n, key
+            else:
+                assert glyph_points == 0, key

@@ -5,9 +5,11 @@ Layout written by :class:`XdmfParticleWriter` in ``out_dir``::
     particles.h5   /frames/000017/position   (n, 3) float64   [m]
                    /frames/000017/<name>     (n,) or (n, k)   any attribute
                    group attributes: step (int64), time (float64, [s]), n (int64)
-    particles.xmf  XDMF 3.0, Domain > Grid(Collection, Temporal) > one Uniform
-                   grid per frame (Time, Polyvertex topology, XYZ geometry,
-                   Node-centred attributes as HDF DataItems into particles.h5)
+    particles.xmf  XDMF 3.0, Domain > Grid(Collection, Temporal) > one Grid(Collection,
+                   Spatial) per frame holding its Time and one Uniform grid
+                   (Polyvertex topology, XYZ geometry, Node-centred attributes as
+                   HDF DataItems into particles.h5); a 0-particle frame's
+                   collection holds the Time and no grid
 
 Crash/concurrency safety: the HDF5 file is opened in append mode, written,
 flushed and closed for every frame (so another process such as ParaView can
@@ -15,17 +17,24 @@ open it between frames), and only afterwards is the ``.xmf`` index rewritten
 atomically (temporary file + :func:`os.replace`). The index therefore never
 references data that is not on disk, and is never half written.
 
-Empty frames (0 particles): zero-length HDF DataItems make VTK's XDMF
-reader fail, and a grid without Geometry crashes it (tested with the
-vtkXdmfReader of the PyPI ``vtk`` 9.7 wheel; the wheel has no vtkXdmf3Reader).
-Such frames are therefore stored in HDF5 as zero-length datasets (the data
-file stays uniform), while in the ``.xmf`` the frame's grid keeps its Time,
-a ``NumberOfElements="0"`` Polyvertex topology, and geometry/attributes as
-inline ``Format="XML"`` DataItems with a zero first dimension and no content
-(valid XDMF). VTK's reader returns a 0-point grid for it (it logs an
-allocation error but does not fail the pipeline). With
-``empty_frames="skip"`` such frames are left out of the index instead (data
-still written to HDF5). See :data:`EMPTY_FRAME_TREATMENT`.
+Empty frames (0 particles), why the per-frame spatial collection: no Uniform
+grid with zero points is read by every XDMF reader of ParaView 5.11. Inline
+``Format="XML"`` DataItems with no text abort the whole process in both XDMF 3
+readers (``Xdmf3ReaderS``/``Xdmf3ReaderT``, also what ``OpenDataFile`` picks:
+"'Content' not found in generateHeavyControllers"); with a blank text, or as
+references to zero-length HDF5 datasets, the XDMF 3 readers return 0 points
+but the legacy ``XDMFReader`` (xdmf2, also ``vtkXdmfReader`` of the PyPI
+``vtk`` wheel) fails the pipeline ("Error in Update() of Geometry"); without a
+Geometry the legacy reader segfaults. An empty spatial collection carrying the
+Time is read by all of them as 0 points, but only if every frame of the
+temporal collection is such a collection (a mix of Uniform grids and
+collections makes ``Xdmf3ReaderT`` and the legacy reader return 0 points for
+every frame). So every frame is one, and readers output a multiblock data set
+with one block (or none for an empty frame). tests/test_paraview.py checks
+this in pvpython, reader by reader. The HDF5 file keeps zero-length datasets
+for empty frames, so it stays uniform. With ``empty_frames="skip"`` such
+frames are left out of the index instead (data still written to HDF5). See
+:data:`EMPTY_FRAME_TREATMENT`.
 """
 
 from __future__ import annotations
@@ -40,9 +49,10 @@ from ._common import atomic_write_text, check_fields
 __all__ = ["XdmfParticleWriter", "xdmf_number_type", "EMPTY_FRAME_TREATMENT"]
 
 EMPTY_FRAME_TREATMENT = (
-    "0-particle frames: zero-length HDF5 datasets are written; in the XDMF index the "
-    "grid uses inline XML DataItems with zero dimensions instead of HDF references "
-    "(empty_frames='inline', default) or is omitted (empty_frames='skip')"
+    "0-particle frames: zero-length HDF5 datasets are written; in the XDMF index every frame "
+    "is a spatial collection with its Time, holding the frame's grid, or no grid for a "
+    "0-particle frame (empty_frames='inline', default), which is omitted with "
+    "empty_frames='skip'"
 )
 
 _NUMBER_TYPES = {
@@ -101,7 +111,7 @@ class XdmfParticleWriter:
         File stem; data go to ``<basename>.h5``, the index to ``<basename>.xmf``.
     empty_frames : {"inline", "skip"}
         How a 0-particle frame appears in the ``.xmf`` (see module docstring):
-        ``"inline"`` (default) as an empty grid with inline zero-size DataItems,
+        ``"inline"`` (default) as a spatial collection with its Time and no grid,
         ``"skip"`` not at all. The HDF5 group is written in both cases.
     append_after_time : float or None
         ``None`` (default): start fresh, deleting an existing ``.h5``/``.xmf``
@@ -223,16 +233,30 @@ class XdmfParticleWriter:
     def _data_item(self, frame: dict, name: str, shape, dtype, indent: str) -> str:
         nt, prec = xdmf_number_type(dtype)
         dims = " ".join(str(d) for d in shape)
-        if frame["n"] == 0:
-            return (
-                f'{indent}<DataItem Dimensions="{dims}" NumberType="{nt}" '
-                f'Precision="{prec}" Format="XML"></DataItem>\n'
-            )
         ref = f"{self.h5_path.name}:{frame['group']}/{name}"
         return (
             f'{indent}<DataItem Dimensions="{dims}" NumberType="{nt}" '
             f'Precision="{prec}" Format="HDF">{_xml_text(ref)}</DataItem>\n'
         )
+
+    def _uniform_grid(self, fr: dict, ind: str) -> list[str]:
+        """XML lines of the Uniform grid of a non-empty frame ``fr`` (no Time: its collection has it)."""
+        parts = [f'{ind}<Grid Name={quoteattr(self.basename)} GridType="Uniform">\n',
+                 f'{ind}  <Topology TopologyType="Polyvertex" NumberOfElements="{fr["n"]}" '
+                 f'NodesPerElement="1"/>\n',
+                 f'{ind}  <Geometry GeometryType="XYZ">\n']
+        shape, dtype = fr["fields"]["position"]
+        parts.append(self._data_item(fr, "position", shape, dtype, ind + "    "))
+        parts.append(f"{ind}  </Geometry>\n")
+        for name, (shape, dtype) in fr["fields"].items():
+            if name == "position":
+                continue
+            parts.append(f'{ind}  <Attribute Name={quoteattr(name)} '
+                         f'AttributeType="{_attribute_type(shape)}" Center="Node">\n')
+            parts.append(self._data_item(fr, name, shape, dtype, ind + "    "))
+            parts.append(f"{ind}  </Attribute>\n")
+        parts.append(f"{ind}</Grid>\n")
+        return parts
 
     def _write_index(self) -> None:
         parts = [
@@ -246,22 +270,11 @@ class XdmfParticleWriter:
             if fr["n"] == 0 and self.empty_frames == "skip":
                 continue
             ind = " " * 6
-            parts.append(f'{ind}<Grid Name="step_{fr["step"]:06d}" GridType="Uniform">\n')
+            parts.append(f'{ind}<Grid Name="step_{fr["step"]:06d}" GridType="Collection" '
+                         f'CollectionType="Spatial">\n')
             parts.append(f'{ind}  <Time Value="{fr["time"]!r}"/>\n')
-            parts.append(f'{ind}  <Topology TopologyType="Polyvertex" NumberOfElements="{fr["n"]}" NodesPerElement="1"/>\n')
-            parts.append(f'{ind}  <Geometry GeometryType="XYZ">\n')
-            shape, dtype = fr["fields"]["position"]
-            parts.append(self._data_item(fr, "position", shape, dtype, ind + "    "))
-            parts.append(f"{ind}  </Geometry>\n")
-            for name, (shape, dtype) in fr["fields"].items():
-                if name == "position":
-                    continue
-                atype = _attribute_type(shape)
-                parts.append(
-                    f'{ind}  <Attribute Name={quoteattr(name)} AttributeType="{atype}" Center="Node">\n'
-                )
-                parts.append(self._data_item(fr, name, shape, dtype, ind + "    "))
-                parts.append(f"{ind}  </Attribute>\n")
+            if fr["n"] > 0:
+                parts += self._uniform_grid(fr, ind + "  ")
             parts.append(f"{ind}</Grid>\n")
         parts += ["    </Grid>\n", "  </Domain>\n", "</Xdmf>\n"]
         atomic_write_text(self.xmf_path, "".join(parts))
