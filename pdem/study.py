@@ -292,19 +292,12 @@ def _open_h5(path: Path):
 
 
 def _frame_index(h5_path: Path) -> list:
-    """``[(group, time, n)]`` of the frames in ``particles.h5``, by time (empty if none)."""
+    """``[(group, time, n)]`` of the frames in ``particles.h5``, in step order (empty if none)."""
+    from .io import list_frames
     if not Path(h5_path).exists():
         return []
-    out = []
     with _open_h5(h5_path) as h5:
-        frames = h5.get("frames")
-        if frames is None:
-            return []
-        for key in frames:
-            g = frames[key]
-            out.append((f"/frames/{key}", float(g.attrs["time"]), int(g["position"].shape[0])))
-    out.sort(key=lambda f: f[1])
-    return out
+        return [(f["group"], f["time"], f["n"]) for f in list_frames(h5)]
 
 
 def read_frame(h5_path: Path, group: str) -> dict:

@@ -594,15 +594,18 @@ def mpiexec_path() -> str:
 
 
 def _last_frame(out_dir: Path):
+    """``(position, radius)`` of the frame with the highest step in ``out_dir/particles.h5``."""
     import h5py
+
+    from .io import list_frames
     path = out_dir / "particles.h5"
     if not path.is_file():
         return None
     with h5py.File(path, "r") as h5:
-        frames = h5.get("frames")
-        if frames is None or not len(frames):
+        frames = list_frames(h5)
+        if not frames:
             return None
-        last = frames[sorted(frames.keys())[-1]]
+        last = h5[frames[-1]["group"]]
         return np.asarray(last["position"]), np.asarray(last["radius"])
 
 

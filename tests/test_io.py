@@ -233,6 +233,38 @@ def test_xdmf_fresh_and_append(tmp_path):
     assert len(grids) == 1 and n_points(grids[0]) == 6
 
 
+def test_frames_ordered_by_integer_step_across_the_million(tmp_path):
+    """From step 10**6 on the group names have 7 digits and sort before the 6-digit ones as text;
+    every reader of frames must still take them in step order (the full sandpile ends at exactly
+    10**6 steps)."""
+    from pdem.study import _frame_index
+    from pdem.sweep import _last_frame
+
+    steps = [999990, 999999, 1000000, 1000010]
+    w = XdmfParticleWriter(tmp_path)
+    for step in [1000000, 999990, 1000010, 999999]:  # not written in order either
+        fields = make_fields(3, seed=step % 97)
+        fields["position"][:, 0] = step  # which frame a reader picked, readable from its data
+        w.write_frame(step, step * 5e-6, fields)
+    with h5py.File(tmp_path / "particles.h5", "r") as h5:
+        assert sorted(h5["frames"])[-1] == "999999"  # the trap: text order
+    frames = pio.list_frames(tmp_path / "particles.h5")
+    assert [f["step"] for f in frames] == steps
+    assert [f["group"] for f in frames] == ["/frames/999990", "/frames/999999",
+                                            "/frames/1000000", "/frames/1000010"]
+    assert [f["time"] for f in frames] == [s * 5e-6 for s in steps]
+    assert [f[0] for f in w.frames] == steps
+    assert [g for g, _, _ in _frame_index(tmp_path / "particles.h5")] == [f["group"] for f in frames]
+    pos, radius = _last_frame(tmp_path)
+    assert np.all(pos[:, 0] == 1000010) and radius.shape == (3,)
+    grids = parse_xmf(tmp_path / "particles.xmf")
+    assert [g.get("Name") for g in grids] == [f"step_{s:06d}" for s in steps]
+    # a restart at t(1000000) keeps the two frames before it, in step order
+    w2 = XdmfParticleWriter(tmp_path, append_after_time=1000000 * 5e-6)
+    assert [f[0] for f in w2.frames] == [999990, 999999]
+    assert [f["step"] for f in pio.list_frames(tmp_path / "particles.h5")] == [999990, 999999]
+
+
 def test_field_validation(tmp_path):
     w = XdmfParticleWriter(tmp_path)
     with pytest.raises(KeyError):

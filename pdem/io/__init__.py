@@ -22,11 +22,12 @@ from .vtu import (
     rectangle_vertices,
     write_walls_vtu,
 )
-from .xdmf import EMPTY_FRAME_TREATMENT, XdmfParticleWriter, xdmf_number_type
+from .xdmf import EMPTY_FRAME_TREATMENT, XdmfParticleWriter, list_frames, xdmf_number_type
 
 __all__ = [
     "XdmfParticleWriter",
     "xdmf_number_type",
+    "list_frames",
     "EMPTY_FRAME_TREATMENT",
     "VtuParticleWriter",
     "write_walls_vtu",

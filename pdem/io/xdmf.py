@@ -46,7 +46,7 @@ import numpy as np
 
 from ._common import atomic_write_text, check_fields
 
-__all__ = ["XdmfParticleWriter", "xdmf_number_type", "EMPTY_FRAME_TREATMENT"]
+__all__ = ["XdmfParticleWriter", "xdmf_number_type", "EMPTY_FRAME_TREATMENT", "list_frames"]
 
 EMPTY_FRAME_TREATMENT = (
     "0-particle frames: zero-length HDF5 datasets are written; in the XDMF index every frame "
@@ -98,6 +98,32 @@ def _open_h5(path: Path, mode: str):
         return h5py.File(path, mode, locking=False)
     except (TypeError, ValueError):  # old h5py / HDF5 without the locking option
         return h5py.File(path, mode)
+
+
+def list_frames(source) -> list[dict]:
+    """The frames of a ``particles.h5`` in step order: ``[{"step", "time", "n", "group"}, ...]``.
+
+    ``source`` is a path or an open :class:`h5py.File`. The order is that of the integer step
+    (the group's ``step`` attribute, or its name read as an integer), never that of the group
+    names as text: ``/frames/1000000`` (7 digits, from step 10**6 on) sorts before
+    ``/frames/999999`` as text. ``time`` [s] and ``n`` come from the group's attributes (``n``
+    from the ``position`` dataset where the attribute is missing). A file without frames gives
+    an empty list. Every reader of frames (restart, study, sweep, CLI) orders them through this.
+    """
+    if isinstance(source, (str, Path)):
+        with _open_h5(Path(source), "r") as h5:
+            return list_frames(h5)
+    frames = source.get("frames")
+    if frames is None:
+        return []
+    out = []
+    for key in frames.keys():
+        g = frames[key]
+        step = int(g.attrs["step"]) if "step" in g.attrs else int(key)
+        n = int(g.attrs["n"]) if "n" in g.attrs else int(g["position"].shape[0])
+        out.append({"step": step, "time": float(g.attrs["time"]), "n": n, "group": f"/frames/{key}"})
+    out.sort(key=lambda f: f["step"])
+    return out
 
 
 class XdmfParticleWriter:
@@ -186,6 +212,7 @@ class XdmfParticleWriter:
         }
         self._frames = [f for f in self._frames if f["group"] != group]
         self._frames.append(info)
+        self._frames.sort(key=lambda f: f["step"])  # the index in step order, as list_frames
         self._write_index()
 
     def close(self) -> None:
@@ -203,31 +230,18 @@ class XdmfParticleWriter:
         """Read frame metadata from an existing HDF5 file, dropping frames with time >= ``t_cut``."""
         kept = []
         with _open_h5(self.h5_path, "a") as h5:
-            frames = h5.get("frames")
-            if frames is None:
-                return
-            for key in list(frames.keys()):
-                g = frames[key]
-                t = float(g.attrs["time"])
-                if not t < t_cut:
-                    del frames[key]
+            for fr in list_frames(h5):
+                g = h5[fr["group"]]
+                if not fr["time"] < t_cut:
+                    del h5[fr["group"]]
                     continue
                 flds = {}
                 order = ["position"] + [k for k in g.keys() if k != "position"]
                 for name in order:
                     if name in g:
                         flds[name] = (tuple(g[name].shape), g[name].dtype)
-                kept.append(
-                    {
-                        "step": int(g.attrs["step"]),
-                        "time": t,
-                        "n": int(g.attrs["n"]),
-                        "group": f"/frames/{key}",
-                        "fields": flds,
-                    }
-                )
+                kept.append(dict(fr, fields=flds))
             h5.flush()
-        kept.sort(key=lambda f: (f["time"], f["step"]))
         self._frames = kept
 
     def _data_item(self, frame: dict, name: str, shape, dtype, indent: str) -> str:
