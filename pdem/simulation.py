@@ -125,13 +125,23 @@ class Simulation:
         skin = scene.neighbor.skin if scene.neighbor.skin is not None else 0.3 * r_max
         self.skin = float(skin) if skin > 0 else 1e-6
         self.ghost_width = 2.0 * r_max + self.skin
+        if restart is not None:
+            # the run's own skin and ghost width: the spheres that set them may have left the
+            # domain since, and the skin decides the rebuild (and so the removal) schedule
+            self.skin = float(restart["skin"])
+            self.ghost_width = float(restart["ghost_width"])
 
         axis = decomposition_axis(scene)
         self.axis = axis
         cuts = uniform_cuts(self.domain_lo[axis], self.domain_hi[axis], self.comm.size)
         self.decomp = SlabDecomposition(self.comm, SlabLayout(axis, cuts), self.ghost_width)
 
-        owner = self.decomp.layout.owner(initial["position"][:, axis])
+        # a continuation takes up the state of the last neighbour-list build: ownership, ghosts
+        # and lists from the positions of that build (then the current positions), so that the
+        # rebuild criterion (displacement since that build) fires at the very same steps
+        build_position = (np.asarray(restart["position_at_build"], float) if restart is not None
+                          else initial["position"])
+        owner = self.decomp.layout.owner(build_position[:, axis])
         mine = np.nonzero(owner == self.rank)[0]
         owned = {k: np.ascontiguousarray(initial[k][mine]) for k in
                  ("position", "velocity", "radius", "mass", "material", "gid")}
@@ -153,11 +163,16 @@ class Simulation:
             if restart is not None:
                 self._restore_springs(owned, restart, mine)
         self._owned_only = [k for k in owned if k not in self.model.ghost_fields]
+        if restart is not None:
+            owned["position_at_build"] = np.ascontiguousarray(build_position[mine])
 
         self.step = 0
         self.time = 0.0
         self.removed = 0
         self.removed_ids: list[int] = []
+        # energy each removed particle carried out [J], in the order of removed_ids: exact per
+        # particle whatever the rank count, unlike the running sum removed_energy below
+        self.removed_energies: list[float] = []
         self.rebuilds = 0
         self.last_contacts = 0
         self.last_wall_contacts = 0
@@ -180,14 +195,17 @@ class Simulation:
         # neighbours close in memory from the first step (a settled bed may not rebuild for
         # thousands of steps; measured 1.35x faster than id order on a 32000-sphere bed)
         owned = self._sort_for_locality(owned)
-        self._install(owned, initial=True)
+        self._install(owned, initial=True, build_position=owned.pop("position_at_build", None))
         if restart is None:
             self._compute_forces()
         else:
             self.step = int(restart["step"])
             self.time = float(restart["time"])
-            self.removed = int(restart["removed"])
+            # rank 0 carries the totals so far; every count and energy is summed over ranks
+            self.removed = int(restart["removed"]) if self.rank == 0 else 0
             self.removed_ids = [int(i) for i in restart["removed_ids"]] if self.rank == 0 else []
+            self.removed_energies = ([float(e) for e in restart["removed_energies"]]
+                                     if self.rank == 0 else [])
             self.removed_energy = float(restart["removed_energy"]) if self.rank == 0 else 0.0
             self.rebuilds = int(restart["rebuilds"])
             self.last_overlap_ratio = float(restart["last_overlap_ratio"])
@@ -234,8 +252,11 @@ class Simulation:
 
     def restart_metadata(self) -> dict:
         """Bookkeeping a checkpoint needs besides the particle state (collective)."""
-        removed_ids = self.comm.gather(list(self.removed_ids), root=0) if self.comm.size > 1 \
-            else [self.removed_ids]
+        mine = (list(self.removed_ids), list(self.removed_energies))
+        pieces = self.comm.gather(mine, root=0) if self.comm.size > 1 else [mine]
+        ids = np.array([i for p in (pieces or []) for i in p[0]], np.int64)
+        energies = np.array([e for p in (pieces or []) for e in p[1]], float)
+        by_id = np.argsort(ids, kind="stable")
         removed_energy = self.comm.allreduce(float(self.removed_energy), "sum")
         ratio = self.comm.allreduce(float(self.last_overlap_ratio), "max")
         contacts = self.comm.allreduce(int(self.last_contacts), "sum")
@@ -244,8 +265,9 @@ class Simulation:
         return {
             "step": self.step, "time": self.time, "dt": self.dt,
             "n_total_initial": self.n_total_initial, "removed": removed,
-            "removed_ids": np.array(sorted(i for p in (removed_ids or []) for i in p), np.int64),
+            "removed_ids": ids[by_id], "removed_energies": energies[by_id],
             "removed_energy": removed_energy, "rebuilds": self.rebuilds,
+            "skin": self.skin, "ghost_width": self.ghost_width,
             "last_overlap_ratio": ratio, "last_contacts": contacts,
             "last_wall_contacts": wall_contacts,
             "energy_reference": np.array(self._energy_reference if self._energy_reference else [],
@@ -253,9 +275,18 @@ class Simulation:
         }
 
     # ------------------------------------------------------------------ state layout
-    def _install(self, owned: dict, initial: bool = False) -> None:
-        """Make ``owned`` the owned rows, build ghosts, the pair list and restore springs."""
+    def _install(self, owned: dict, initial: bool = False, build_position=None) -> None:
+        """Make ``owned`` the owned rows, build ghosts, the pair list and restore springs.
+
+        ``build_position`` (n_owned, 3) [m], on a restart: the positions of the last build of the
+        run continued. Ghosts and lists are built from them, exactly as that build made them
+        (lists valid until the displacement since then exceeds skin / 2), then the current
+        positions are put in and sent to the ghosts."""
         fields = self.model.ghost_fields
+        current = None
+        if build_position is not None:
+            current = owned["position"]
+            owned = dict(owned, position=np.ascontiguousarray(build_position))
         ghosts = self.decomp.build_ghosts(owned, "position", fields)
         self.n_owned = n_owned = len(owned["gid"])
         local = {}
@@ -301,6 +332,10 @@ class Simulation:
         self.wall_start, self.wall_index = build_wall_list(
             local["position"], local["radius"], n_owned, self.wall_geometry, self.skin,
             self.wall_hist_flat)
+        if current is not None:
+            local["position"][:n_owned] = current
+            self.decomp.refresh_ghosts(self._owned_views, self.model.ghost_refresh_fields,
+                                       self._ghost_views)
         self.wall_force = np.zeros((len(self.wall_index), 6))
         self._omega = local["angular_velocity"] if self.rotation else np.zeros((0, 3))
         self._torque = self.owned_only["torque"] if self.rotation else np.zeros((0, 3))
@@ -352,6 +387,7 @@ class Simulation:
             if self.rotation:
                 w = owned["angular_velocity"][outside]
                 e += 0.5 * owned["inertia"][outside] * np.einsum("ij,ij->i", w, w)
+            self.removed_energies.extend(float(x) for x in e)
             self.removed_energy += float(e.sum())
             keep = ~outside
             owned = {k: np.ascontiguousarray(v[keep]) for k, v in owned.items()}
@@ -580,6 +616,7 @@ class Simulation:
             "omega": loc["angular_velocity"][:n] if self.rotation else np.zeros((n, 3)),
         }
         if dynamics:
+            part["position_at_build"] = self.pos_at_build
             part["f"] = self.owned_only["force"]
             part["torque"] = self.owned_only["torque"] if self.rotation else np.zeros((n, 3))
         if self.comm.size == 1:

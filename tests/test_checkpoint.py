@@ -11,6 +11,7 @@ run killed outright continues from its last periodic checkpoint.
 from __future__ import annotations
 
 import csv
+import math
 import signal
 import subprocess
 import sys
@@ -31,11 +32,12 @@ N = 600        # total steps
 K = 330        # restart point: neither on the diagnostics (50) nor on the frame (~104) grid
 needs_mpiexec = pytest.mark.skipif(not MPIEXEC.exists(),
                                    reason=f"no mpiexec next to {sys.executable} (pip install mpich)")
-# everything in a checkpoint that must be identical; 'rebuilds' counts neighbour-list builds,
-# which restart at a continuation (the list is rebuilt from the restored positions) without
-# changing any result, and 'ranks' / 'digest' depend on who wrote it
+# everything in a checkpoint that must be identical ('rebuilds' too: a continuation keeps the
+# neighbour-list rebuild schedule, which decides when escaped particles are removed); 'ranks' /
+# 'digest' depend on who wrote it
 COMPARED_ATTRS = ("step", "time", "dt", "n_total_initial", "removed", "removed_energy",
-                  "last_overlap_ratio", "last_contacts", "last_wall_contacts", "layout_version")
+                  "rebuilds", "skin", "ghost_width", "last_overlap_ratio", "last_contacts",
+                  "last_wall_contacts", "layout_version")
 
 
 def scene_file(tmp_path: Path, name="box.toml", **output) -> Path:
@@ -77,15 +79,26 @@ def h5_datasets(path: Path) -> dict:
     return out
 
 
-def assert_same_checkpoint(a: Path, b: Path):
+# sums over ranks of per-rank running sums (the energy monitor's reference and its removed-energy
+# account): their rounding depends on how many ranks computed the parts, in an uninterrupted run
+# as in a continuation, so between runs on different rank counts they are compared to 1e-12
+RANK_SUMS = ("bookkeeping/energy_reference", "removed_energy")
+
+
+def assert_same_checkpoint(a: Path, b: Path, same_ranks: bool = True):
     x, y = h5_datasets(a), h5_datasets(b)
     names = {k for k in x if k.startswith(("particles/", "contacts/", "bookkeeping/"))}
     assert names == {k for k in y if k.startswith(("particles/", "contacts/", "bookkeeping/"))}
-    assert {"particles/position", "contacts/pair_ids", "contacts/wall_springs"} <= names
-    for k in sorted(names):
-        assert x[k].dtype == y[k].dtype and np.array_equal(x[k], y[k]), f"checkpoint {k} differs"
-    for k in COMPARED_ATTRS:
-        assert x["@attrs"][k] == y["@attrs"][k], f"checkpoint attribute {k} differs"
+    assert {"particles/position", "particles/position_at_build", "contacts/pair_ids",
+            "contacts/wall_springs", "bookkeeping/removed_ids"} <= names
+    x.update(x.pop("@attrs"))
+    y.update(y.pop("@attrs"))
+    for k in sorted(names) + list(COMPARED_ATTRS):
+        if k in RANK_SUMS and not same_ranks:
+            assert np.allclose(x[k], y[k], rtol=1e-12, atol=0), f"checkpoint {k} differs"
+            continue
+        assert np.asarray(x[k]).dtype == np.asarray(y[k]).dtype and np.array_equal(x[k], y[k]), \
+            f"checkpoint {k} differs"
     assert x["scene/toml"] == y["scene/toml"]
 
 
@@ -186,6 +199,59 @@ def test_two_ranks_restarted_on_three_is_bit_identical_to_serial(reference, tmp_
     assert_same_checkpoint(full / "checkpoint.h5", out / "checkpoint.h5")
     assert_same_frames(full, out)
     assert_same_diagnostics(full, out)
+
+
+ESCAPE_SCENE = HERE / "scenes" / "escape_box.toml"
+NE = 1200      # total steps of the escape runs
+KE = 650       # restart point: after the three largest spheres have left, before most others
+
+
+@pytest.fixture(scope="module")
+def escape_reference(tmp_path_factory):
+    """The uninterrupted serial run of escape_box: particles leave the open side of the domain
+    and are removed at rebuilds, before and after the restart point."""
+    tmp = tmp_path_factory.mktemp("escape")
+    scene = tmp / "escape.toml"
+    scene.write_text(ESCAPE_SCENE.read_text().replace(
+        "interval = 0.01\n", 'interval = 0.002\nformats = ["xdmf", "vtu"]\n'))
+    ok(pdem_run(scene, tmp / "full", "--steps", NE))
+    return scene, tmp / "full"
+
+
+@pytest.mark.parametrize("first,second", [
+    (1, 1),
+    pytest.param(2, 2, marks=needs_mpiexec),
+    pytest.param(2, 1, marks=needs_mpiexec),
+    pytest.param(2, 3, marks=needs_mpiexec)])
+def test_restart_with_escaping_particles_is_exact(escape_reference, tmp_path, first, second):
+    """Removal happens at neighbour-list rebuilds, whose schedule depends on the displacement
+    since the last build and on the skin (set by the largest sphere of the scene, here gone
+    before the restart): a continuation must remove the same particles at the same steps, with
+    the same energy, as the uninterrupted run, on the same or another number of ranks."""
+    scene, full = escape_reference
+    out = tmp_path / "split"
+    ok(pdem_run(scene, out, "--steps", KE, ranks=first))
+    at_restart = read_checkpoint(out / "checkpoint.h5").state
+    final = read_checkpoint(full / "checkpoint.h5").state
+    # the case under test: the largest spheres (ids 400-402) are gone at the restart, and more
+    # particles leave after it
+    assert {400, 401, 402} <= set(at_restart["removed_ids"].tolist())
+    assert at_restart["radius"].max() == 0.0025
+    assert 3 < at_restart["removed"] < final["removed"] - 10
+    ok(pdem_run(scene, None, "--restart", out / "checkpoint.h5", "--steps", NE - KE,
+                ranks=second))
+    # (the reference ran on 1 rank)
+    assert_same_checkpoint(full / "checkpoint.h5", out / "checkpoint.h5",
+                           same_ranks=first == second == 1)
+    assert_same_frames(full, out, min_frames=4)
+    assert_same_diagnostics(full, out)
+    rows = read_rows(out / "diagnostics.csv")
+    assert int(rows[-1]["removed"]) == final["removed"]
+    # what each removed particle carried out (compared bit for bit above) adds up to the
+    # monitor's account (no inlet here, which would book inserted energy into it)
+    ck = read_checkpoint(out / "checkpoint.h5").state
+    assert len(ck["removed_energies"]) == ck["removed"]
+    assert math.fsum(ck["removed_energies"]) == pytest.approx(ck["removed_energy"], rel=1e-12)
 
 
 def test_restart_to_the_scene_end_and_for_a_duration(reference, tmp_path):

@@ -5,15 +5,21 @@ Layout of ``checkpoint.h5`` (layout version :data:`LAYOUT_VERSION`)::
     /                       attrs: format = "pdem-checkpoint", layout_version (int),
                                    pdem_version (str), ranks (int, ranks that wrote it),
                                    step (int64), time [s], dt [s], n_total_initial, removed,
-                                   removed_energy [J], rebuilds, last_overlap_ratio,
+                                   removed_energy [J], rebuilds, skin [m],
+                                   ghost_width [m], last_overlap_ratio,
                                    last_contacts, last_wall_contacts, digest (sha256 hex)
     /particles/<name>       id (n,) int64 sorted, position (n,3) [m], v (n,3) [m/s],
                             omega (n,3) [rad/s], radius [m], mass [kg], type (int32),
-                            f (n,3) [N], torque (n,3) [N m]  -- of the last completed step
+                            f (n,3) [N], torque (n,3) [N m]  -- of the last completed step;
+                            position_at_build (n,3) [m]: where each particle was at the last
+                            neighbour-list build (with skin, this decides when the next
+                            build, and so the removal of escaped particles, happens)
     /contacts/<name>        pair_ids (k,2) int64 (id_lo, id_hi) sorted, pair_springs (k,3) [m],
                             wall_springs (n, n_walls, 3) [m] by particle (row order of /particles)
                             (the group is empty for contact models without history)
-    /bookkeeping/<name>     removed_ids (int64), energy_reference (float64, 0 or 2 values)
+    /bookkeeping/<name>     removed_ids (int64, sorted), removed_energies (float64 [J], the
+                            kinetic + gravitational energy each of them carried out, same
+                            order), energy_reference (float64, 0 or 2 values)
     /random                 empty group: the only random numbers drawn during a run are those
                             of particle insertion, whose generator states are in /insertion
     /insertion              state: JSON of ``pdem.insertion.Inserter.state()`` (progress and
@@ -47,15 +53,17 @@ __all__ = ["LAYOUT_VERSION", "FORMAT_NAME", "CheckpointError", "Checkpoint", "wr
            "read_checkpoint", "resolved_scene", "physics_digest", "scene_differences",
            "PARTICLE_FIELDS", "CONTACT_FIELDS"]
 
-LAYOUT_VERSION = 1
+LAYOUT_VERSION = 2
 FORMAT_NAME = "pdem-checkpoint"
 
-PARTICLE_FIELDS = ("id", "position", "v", "omega", "radius", "mass", "type", "f", "torque")
+PARTICLE_FIELDS = ("id", "position", "v", "omega", "radius", "mass", "type", "f", "torque",
+                   "position_at_build")
 CONTACT_FIELDS = ("pair_ids", "pair_springs", "wall_springs")
-BOOKKEEPING_FIELDS = ("removed_ids", "energy_reference")
+BOOKKEEPING_FIELDS = ("removed_ids", "removed_energies", "energy_reference")
 # scalar bookkeeping: name -> type
 SCALARS = {"step": int, "time": float, "dt": float, "n_total_initial": int, "removed": int,
-           "removed_energy": float, "rebuilds": int, "last_overlap_ratio": float,
+           "removed_energy": float, "rebuilds": int, "skin": float, "ghost_width": float,
+           "last_overlap_ratio": float,
            "last_contacts": int, "last_wall_contacts": int}
 # parts of a resolved scene that may change between a run and its continuation: they do not
 # enter the physics (where output goes, how long to run, what the scene is called)
