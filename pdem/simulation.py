@@ -134,6 +134,11 @@ class Simulation:
         axis = decomposition_axis(scene)
         self.axis = axis
         cuts = uniform_cuts(self.domain_lo[axis], self.domain_hi[axis], self.comm.size)
+        saved_cuts = restart.get("slab_cuts") if restart is not None else None
+        if saved_cuts is not None and len(saved_cuts) == self.comm.size + 1:
+            # the same rank count: the balanced slabs of the run continued, so that every rank
+            # owns what it owned there (the results do not depend on it, the imbalance does)
+            cuts = np.asarray(saved_cuts, float)
         self.decomp = SlabDecomposition(self.comm, SlabLayout(axis, cuts), self.ghost_width)
 
         # a continuation takes up the state of the last neighbour-list build: ownership, ghosts
@@ -268,6 +273,7 @@ class Simulation:
             "removed_ids": ids[by_id], "removed_energies": energies[by_id],
             "removed_energy": removed_energy, "rebuilds": self.rebuilds,
             "skin": self.skin, "ghost_width": self.ghost_width,
+            "slab_cuts": np.asarray(self.decomp.layout.cuts, float),
             "last_overlap_ratio": ratio, "last_contacts": contacts,
             "last_wall_contacts": wall_contacts,
             "energy_reference": np.array(self._energy_reference if self._energy_reference else [],

@@ -80,12 +80,13 @@ def h5_datasets(path: Path) -> dict:
 
 
 # sums over ranks of per-rank running sums (the energy monitor's reference and its removed-energy
-# account): their rounding depends on how many ranks computed the parts, in an uninterrupted run
-# as in a continuation, so between runs on different rank counts they are compared to 1e-12
+# account): their rounding depends on which rank added which part, in an uninterrupted run on
+# another rank count as in a continuation (rank 0 takes up the total), so where ranks were
+# involved they are compared to 1e-12 (the removed energy per particle is compared bit for bit)
 RANK_SUMS = ("bookkeeping/energy_reference", "removed_energy")
 
 
-def assert_same_checkpoint(a: Path, b: Path, same_ranks: bool = True):
+def assert_same_checkpoint(a: Path, b: Path, exact_sums: bool = True):
     x, y = h5_datasets(a), h5_datasets(b)
     names = {k for k in x if k.startswith(("particles/", "contacts/", "bookkeeping/"))}
     assert names == {k for k in y if k.startswith(("particles/", "contacts/", "bookkeeping/"))}
@@ -94,7 +95,7 @@ def assert_same_checkpoint(a: Path, b: Path, same_ranks: bool = True):
     x.update(x.pop("@attrs"))
     y.update(y.pop("@attrs"))
     for k in sorted(names) + list(COMPARED_ATTRS):
-        if k in RANK_SUMS and not same_ranks:
+        if k in RANK_SUMS and not exact_sums:
             assert np.allclose(x[k], y[k], rtol=1e-12, atol=0), f"checkpoint {k} differs"
             continue
         assert np.asarray(x[k]).dtype == np.asarray(y[k]).dtype and np.array_equal(x[k], y[k]), \
@@ -132,19 +133,20 @@ def read_rows(path: Path):
         return list(csv.DictReader(fh))
 
 
-def assert_same_diagnostics(a: Path, b: Path):
+def assert_same_diagnostics(a: Path, b: Path, imbalance: bool = False):
     """Row for row; total_kinetic_energy is a sum whose rounding depends on the row order of the
     particles in memory (which a restart or another rank count changes; the state itself is
     bitwise, above), so it is compared to 1e-12; imbalance and wall_seconds naturally differ.
     max_kinetic_energy_id: while the thrown block flies freely, hundreds of particles have the
     very same kinetic energy, and which of them is named also depends on the row order; so it is
-    compared only where the value of the maximum is not shared (the energy itself is bitwise)."""
+    compared only where the value of the maximum is not shared (the energy itself is bitwise).
+    ``imbalance``: compare it too (runs on the same number of ranks with the same slabs)."""
     ra, rb = read_rows(a / "diagnostics.csv"), read_rows(b / "diagnostics.csv")
     assert [r["step"] for r in ra] == [r["step"] for r in rb]
     assert len(ra) > 5
     for x, y in zip(ra, rb):
         for col in x:
-            if col in ("imbalance", "wall_seconds"):
+            if col == "wall_seconds" or (col == "imbalance" and not imbalance):
                 continue
             if col == "max_kinetic_energy_id" and x[col] != y[col]:
                 assert x["max_kinetic_energy"] == y["max_kinetic_energy"]
@@ -242,7 +244,7 @@ def test_restart_with_escaping_particles_is_exact(escape_reference, tmp_path, fi
                 ranks=second))
     # (the reference ran on 1 rank)
     assert_same_checkpoint(full / "checkpoint.h5", out / "checkpoint.h5",
-                           same_ranks=first == second == 1)
+                           exact_sums=first == second == 1)
     assert_same_frames(full, out, min_frames=4)
     assert_same_diagnostics(full, out)
     rows = read_rows(out / "diagnostics.csv")
@@ -252,6 +254,26 @@ def test_restart_with_escaping_particles_is_exact(escape_reference, tmp_path, fi
     ck = read_checkpoint(out / "checkpoint.h5").state
     assert len(ck["removed_energies"]) == ck["removed"]
     assert math.fsum(ck["removed_energies"]) == pytest.approx(ck["removed_energy"], rel=1e-12)
+
+
+@needs_mpiexec
+def test_restart_on_as_many_ranks_keeps_the_balanced_slabs(escape_reference, tmp_path):
+    """On the same rank count a continuation takes up the slab cuts the load balancer had
+    moved, so every rank owns what it owned in the uninterrupted run: the imbalance column
+    matches too."""
+    scene, _ = escape_reference
+    ok(pdem_run(scene, tmp_path / "full", "--steps", NE, ranks=2))
+    out = tmp_path / "split"
+    ok(pdem_run(scene, out, "--steps", KE, ranks=2))
+    cuts = read_checkpoint(out / "checkpoint.h5").state["slab_cuts"]
+    lo, hi = cuts[0], cuts[-1]
+    assert len(cuts) == 3 and abs(cuts[1] - 0.5 * (lo + hi)) > 1e-3, "the slabs were rebalanced"
+    ok(pdem_run(scene, None, "--restart", out / "checkpoint.h5", "--steps", NE - KE, ranks=2))
+    assert_same_checkpoint(tmp_path / "full" / "checkpoint.h5", out / "checkpoint.h5",
+                           exact_sums=False)
+    assert_same_diagnostics(tmp_path / "full", out, imbalance=True)
+    rows = read_rows(out / "diagnostics.csv")
+    assert len({r["imbalance"] for r in rows}) > 2
 
 
 def test_restart_to_the_scene_end_and_for_a_duration(reference, tmp_path):

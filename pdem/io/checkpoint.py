@@ -19,7 +19,9 @@ Layout of ``checkpoint.h5`` (layout version :data:`LAYOUT_VERSION`)::
                             (the group is empty for contact models without history)
     /bookkeeping/<name>     removed_ids (int64, sorted), removed_energies (float64 [J], the
                             kinetic + gravitational energy each of them carried out, same
-                            order), energy_reference (float64, 0 or 2 values)
+                            order), energy_reference (float64, 0 or 2 values), slab_cuts
+                            (float64 [m], ranks + 1 slab boundaries; a restart on as many ranks
+                            takes them up)
     /random                 empty group: the only random numbers drawn during a run are those
                             of particle insertion, whose generator states are in /insertion
     /insertion              state: JSON of ``pdem.insertion.Inserter.state()`` (progress and
@@ -59,7 +61,7 @@ FORMAT_NAME = "pdem-checkpoint"
 PARTICLE_FIELDS = ("id", "position", "v", "omega", "radius", "mass", "type", "f", "torque",
                    "position_at_build")
 CONTACT_FIELDS = ("pair_ids", "pair_springs", "wall_springs")
-BOOKKEEPING_FIELDS = ("removed_ids", "removed_energies", "energy_reference")
+BOOKKEEPING_FIELDS = ("removed_ids", "removed_energies", "energy_reference", "slab_cuts")
 # scalar bookkeeping: name -> type
 SCALARS = {"step": int, "time": float, "dt": float, "n_total_initial": int, "removed": int,
            "removed_energy": float, "rebuilds": int, "skin": float, "ghost_width": float,
