@@ -86,7 +86,9 @@ def h5_datasets(path: Path) -> dict:
 RANK_SUMS = ("bookkeeping/energy_reference", "removed_energy")
 
 
-def assert_same_checkpoint(a: Path, b: Path, exact_sums: bool = True):
+def assert_same_checkpoint(a: Path, b: Path, exact_sums: bool = True, same_ranks: bool = True):
+    """Every dataset and COMPARED_ATTRS bit for bit; RANK_SUMS to 1e-12 unless ``exact_sums``;
+    the slab cuts (one more than the ranks) only between runs on the same rank count."""
     x, y = h5_datasets(a), h5_datasets(b)
     names = {k for k in x if k.startswith(("particles/", "contacts/", "bookkeeping/"))}
     assert names == {k for k in y if k.startswith(("particles/", "contacts/", "bookkeeping/"))}
@@ -95,6 +97,8 @@ def assert_same_checkpoint(a: Path, b: Path, exact_sums: bool = True):
     x.update(x.pop("@attrs"))
     y.update(y.pop("@attrs"))
     for k in sorted(names) + list(COMPARED_ATTRS):
+        if k == "bookkeeping/slab_cuts" and not same_ranks:
+            continue
         if k in RANK_SUMS and not exact_sums:
             assert np.allclose(x[k], y[k], rtol=1e-12, atol=0), f"checkpoint {k} differs"
             continue
@@ -198,7 +202,7 @@ def test_two_ranks_restarted_on_three_is_bit_identical_to_serial(reference, tmp_
     second = ok(pdem_run(scene, out, "--restart", out / "checkpoint.h5", "--steps", N - K,
                          ranks=3))
     assert "on 3 rank(s)" in second.stdout and "on 2 rank(s)" in second.stdout
-    assert_same_checkpoint(full / "checkpoint.h5", out / "checkpoint.h5")
+    assert_same_checkpoint(full / "checkpoint.h5", out / "checkpoint.h5", same_ranks=False)
     assert_same_frames(full, out)
     assert_same_diagnostics(full, out)
 
@@ -244,7 +248,7 @@ def test_restart_with_escaping_particles_is_exact(escape_reference, tmp_path, fi
                 ranks=second))
     # (the reference ran on 1 rank)
     assert_same_checkpoint(full / "checkpoint.h5", out / "checkpoint.h5",
-                           exact_sums=first == second == 1)
+                           exact_sums=first == second == 1, same_ranks=second == 1)
     assert_same_frames(full, out, min_frames=4)
     assert_same_diagnostics(full, out)
     rows = read_rows(out / "diagnostics.csv")
