@@ -873,6 +873,7 @@ def frame_fields(sim: Simulation, extra: tuple = ()) -> dict | None:
     data = sim.gather_frame(dynamics="f" in extra)
     if data is not None:
         data.pop("torque", None)
+        data.pop("position_at_build", None)  # restart bookkeeping, not a frame field
     if "rank" in extra:
         gid = sim.local["gid"][:sim.n_owned]
         pieces = sim.comm.gather(gid.copy(), root=0) if sim.comm.size > 1 else [gid]
