@@ -34,8 +34,10 @@ Generated blocks
 
 Checks (all raise ``SceneError``, naming the scene file): no two initial particles overlap
 (centre distance < sum of radii; explicit and lattice particles are checked against everything
-placed before them), and no particle overlaps a wall (plane: signed distance from the plane,
-along its normal, < radius; rectangle: distance to the closest point of the plate < radius).
+placed before them), no particle overlaps a wall (plane: signed distance from the plane,
+along its normal, < radius; rectangle: distance to the closest point of the plate < radius),
+and no generated block's region crosses or lies behind a plane wall
+(``pdem.walls.check_regions_in_front``; planes are one-sided).
 """
 from __future__ import annotations
 
@@ -45,6 +47,7 @@ import numpy as np
 from numba import njit
 
 from pdem.scene import ParticleBlock, Scene, SceneError
+from pdem.walls import check_regions_in_front, describe_wall
 
 MAX_TRIES = 10_000             # consecutive rejected candidates before a random block gives up
 RSA_JAMMING_FRACTION = 0.38    # random sequential addition of spheres jams at ~0.384
@@ -266,6 +269,14 @@ def _check_walls(scene: Scene, pos: np.ndarray, rad: np.ndarray, block_of: np.nd
         bad = np.flatnonzero(dist < rad)
         if bad.size:
             i = int(bad[0])
+            if wall.kind == "plane" and dist[i] < 0.0:
+                # one-sided: a centre behind the plane would get an overlap above its radius
+                raise SceneError(
+                    f"{scene.source}: particles[{int(block_of[i])}]: particle {i} (centre "
+                    f"{_fmt_vec(pos[i])}, radius {rad[i]:g}) lies behind "
+                    f"{describe_wall(wall, w)}: {what} {dist[i]:.6g} m; it would start with "
+                    "an overlap larger than its radius; initial particles must be on the "
+                    "particle side of every plane, at least one radius away")
             raise SceneError(
                 f"{scene.source}: particles[{int(block_of[i])}]: particle {i} (centre "
                 f"{_fmt_vec(pos[i])}, radius {rad[i]:g}) overlaps {label}, a {wall.kind}: "
@@ -279,6 +290,8 @@ def build_particles(scene: Scene) -> dict:
     float64, "material" (N,) int32, "gid" (N,) int64}``; raises SceneError on overlaps or a
     block that cannot be placed.
     """
+    # a generated region behind a plane wall is refused before any placement is tried
+    check_regions_in_front(scene)
     sizes = [_block_size(b) for b in scene.particles]
     n = int(sum(sizes))
     pos = np.zeros((n, 3), dtype=np.float64)

@@ -32,8 +32,9 @@ appended, with zero force, spin and springs, on the rank that owns their positio
 
 Energy balance: the energy a new particle brings in (kinetic + gravitational) is booked with
 ``Simulation.book_inserted_energy``, like negative removal (the mirror image of what removed
-particles carry out), and, once the energy monitor has its reference, the supply scale of the monitor grows by
-the new particle's kinetic energy plus ``m |g| H``, as if it had been present from the start.
+particles carry out), and, once the energy monitor has its reference, the monitor's budget grows
+by the new particle's releasable energy (kinetic plus ``m |g|`` times its height above the lowest
+level it can reach, ``Simulation.lowest_level``): energy supplied to the scene.
 
 Checkpoints: ``state()`` returns a JSON-compatible dict (progress counters and every inlet's
 ``bit_generator.state``), ``state_json()`` the same as a JSON string; ``restore(state)`` takes
@@ -324,10 +325,16 @@ class Inserter:
     def _book_energy(sim, s: _InletState, pos, vel, n_acc: int) -> None:
         """Keep the energy monitor's balance: what enters is booked like negative removal."""
         g = np.asarray(sim.gravity, np.float64)
-        kinetic = 0.5 * s.mass * float(vel @ vel)
+        # a new particle touches nothing, so the step that inserts it ends with the half kick
+        # v + g dt/2 and no drift: booking that velocity keeps the balance exact in free fall
+        v_end = vel + 0.5 * sim.dt * g
+        kinetic = 0.5 * s.mass * float(v_end @ v_end)
         mine = sim.decomp.layout.owner(pos) == sim.rank
         here = float(kinetic * int(mine.sum()) - (s.mass * (pos[mine] @ g)).sum()) if mine.any() else 0.0
-        sim.book_inserted_energy(here, n_acc, s.mass, kinetic)
+        # releasable energy of the whole batch (every rank holds every accepted centre)
+        low = sim.lowest_level(s.inlet.radius) * float(np.linalg.norm(g))
+        releasable = float(n_acc * kinetic + (s.mass * (-(pos @ g) - low)).sum())
+        sim.book_inserted_energy(here, releasable)
 
     # -- reporting -------------------------------------------------------------------------
     @property

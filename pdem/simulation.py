@@ -35,7 +35,8 @@ from .materials import material_index
 from .neighbor import (build_adjacency, build_pair_list, count_history_per_particle,
                        restore_history, store_history)
 from .timestep import choose_time_step
-from .walls import WallSet, build_wall_list
+from .walls import (WALL_PLANE, WallSet, build_wall_list, check_regions_in_front,
+                    describe_wall, lowest_centre_level)
 
 DIAGNOSTIC_COLUMNS = ["step", "time", "particles", "contacts", "wall_contacts",
                       "max_kinetic_energy", "max_kinetic_energy_id", "total_kinetic_energy",
@@ -162,21 +163,31 @@ class Simulation:
         self.last_contacts = 0
         self.last_wall_contacts = 0
         self.last_overlap_ratio = 0.0
-        # per-step reduction buffers: (largest squared displacement, overlap ratio, NaN flag)
-        self._flags_in = np.zeros(3)
-        self._flags_out = np.zeros(3)
+        # worst wall overlap / radius of the last force evaluation: above 1 only when a centre
+        # is behind a (one-sided) plane, i.e. a particle went through it
+        self.last_wall_overlap_ratio = 0.0
+        # a particle removed behind a plane (it tunnelled out of the domain): its report,
+        # raised collectively at the next reduction
+        self._pending_tunnel = None
+        # per-step reduction buffers: (largest squared displacement, overlap ratio, NaN flag,
+        # wall overlap ratio)
+        self._flags_in = np.zeros(4)
+        self._flags_out = np.zeros(4)
         self.timers = {k: 0.0 for k in ("integrate", "rebuild", "ghosts", "pairs", "walls",
                                         "accumulate", "diagnostics", "output")}
-        # pour insertion (pdem.insertion), None when the scene has no inlet
+        # pour insertion (pdem.insertion), None when the scene has no inlet; an inlet region
+        # behind a plane wall is refused first (its particles would start behind it)
+        check_regions_in_front(scene)
         from .insertion import Inserter
         self.inserter = Inserter(self) if getattr(scene, "inlets", ()) else None
         self._energy_reference = None
         self._last_energy = None
         self.removed_energy = 0.0
-        gdir = np.linalg.norm(self.gravity)
-        extent = self.domain_hi - self.domain_lo
-        # largest drop in potential energy per unit mass the domain allows: |g| H along g
-        self._gravity_drop = float(np.abs(self.gravity) @ extent) if gdir > 0 else 0.0
+        # largest (energy - reference) / releasable seen by check_energy (reported at the end)
+        self.energy_growth_max = -math.inf
+        self._g_norm = float(np.linalg.norm(self.gravity))
+        self._up = -self.gravity / self._g_norm if self._g_norm > 0 else np.zeros(3)
+        self._level_cache: dict[float, float] = {}
         # neighbours close in memory from the first step (a settled bed may not rebuild for
         # thousands of steps; measured 1.35x faster than id order on a 32000-sphere bed)
         owned = self._sort_for_locality(owned)
@@ -343,6 +354,9 @@ class Simulation:
         pos = owned["position"]
         outside = np.any((pos < self.domain_lo) | (pos > self.domain_hi), axis=1)
         if outside.any():
+            if self._pending_tunnel is None:
+                self._pending_tunnel = self._tunnel_report(owned, np.flatnonzero(outside),
+                                                           removed=True)
             self.removed_ids.extend(int(g) for g in owned["gid"][outside])
             self.removed += int(outside.sum())
             # the energy they carry out still counts in the energy balance
@@ -410,6 +424,7 @@ class Simulation:
         self.last_contacts = contacts
         self.last_wall_contacts = wall_contacts
         self.last_overlap_ratio = max(ratio, wratio)
+        self.last_wall_overlap_ratio = wratio
 
     def advance(self) -> None:
         """One velocity-Verlet step."""
@@ -425,10 +440,13 @@ class Simulation:
         send[0] = worst
         send[1] = self.last_overlap_ratio
         send[2] = 0.0 if math.isfinite(worst) else 1.0
+        send[3] = self.last_wall_overlap_ratio if self._pending_tunnel is None else math.inf
         self.comm.allreduce_into(send, flags, "max")
         if not math.isfinite(flags[0]) or flags[2] > 0:
             raise InstabilityError(f"step {self.step}, t = {self.time:.6g} s: non-finite particle "
                                    f"positions; {self._dt_advice()}")
+        if flags[3] > 1.0:
+            self._raise_tunnel()
         self._check_overlap(flags[1])
         # insertion is scheduled by time alone, so every rank takes the same decision
         insert_due = self.inserter is not None and self.inserter.due(self.step + 1, self.time + self.dt)
@@ -463,10 +481,13 @@ class Simulation:
                                                 self._omega, self._inertia, self.rotation)
         kid = int(loc["gid"][krow]) if krow >= 0 else -1
         potential, total_mass = gravity_potential(n, loc["position"], loc["mass"], self.gravity)
-        supply = total_mass * self._gravity_drop
+        # the releasable energy is only needed for the monitor's reference (check_energy)
+        releasable = (ktot + potential - self._lowest_potential(loc["radius"][:n], loc["mass"][:n])
+                      if self._energy_reference is None else 0.0)
         sums = self.comm.allreduce_array(
             np.array([float(n), float(self.last_contacts), float(self.last_wall_contacts),
-                      ktot, float(self.removed), potential, supply, self.removed_energy]), "sum")
+                      ktot, float(self.removed), potential, releasable, self.removed_energy]),
+            "sum")
         best, best_id = self.comm.maxloc(float(kmax), kid)
         ratio = self.comm.allreduce(float(self.last_overlap_ratio), "max")
         counts = self.comm.allgather(n)
@@ -484,8 +505,27 @@ class Simulation:
         if int(sums[0]) != expected:
             self._report_lost_particles(expected, int(sums[0]))
         energy = float(sums[3] + sums[5] + sums[7])
-        self._last_energy = (energy, float(sums[3] + sums[6]), best, best_id)
+        self._last_energy = (energy, float(sums[6]), best, best_id)
         return row
+
+    def lowest_level(self, radius: float) -> float:
+        """Lowest height [m] along -g a sphere centre of ``radius`` can reach in this scene
+        (pdem.walls.lowest_centre_level; cached per radius)."""
+        key = float(radius)
+        level = self._level_cache.get(key)
+        if level is None:
+            level = lowest_centre_level(self.walls, self._up, self.domain_lo, self.domain_hi, key)
+            self._level_cache[key] = level
+        return level
+
+    def _lowest_potential(self, radius: np.ndarray, mass: np.ndarray) -> float:
+        """sum m |g| h_min(R) [J] over the given rows: the gravitational energy (same gauge as
+        ``gravity_potential``, -m x . g) the particles keep at the lowest level each can reach."""
+        if self._g_norm == 0.0 or len(radius) == 0:
+            return 0.0
+        values, inverse = np.unique(radius, return_inverse=True)
+        levels = np.array([self.lowest_level(v) for v in values])
+        return float(self._g_norm * (mass @ levels[inverse]))
 
     def _report_lost_particles(self, expected: int, found: int) -> None:
         """Collective: find which ids are missing or duplicated across ranks and raise."""
@@ -512,47 +552,142 @@ class Simulation:
     def check_energy(self) -> None:
         """Energy monitor on the last diagnostics row (collective values, so every rank agrees).
 
-        Contacts only dissipate, so kinetic plus gravitational energy (including what removed
-        particles carried out) may not rise above its first recorded value by more than
-        ``stability.energy_growth`` times the energy the scene can supply (initial kinetic energy
-        plus sum m |g| H, H the domain extent along gravity); otherwise InstabilityError."""
+        Quantities (J), summed over all particles: E = kinetic (translation + rotation) +
+        gravitational (-m x . g) energy of the particles present, plus what removed particles
+        carried out, minus what inserted particles brought in (``removed_energy``). The
+        releasable energy of a particle is its kinetic energy plus m |g| (h - h_min), h its
+        height along -g and h_min the lowest level its centre can reach (``lowest_level``: the
+        domain bottom or the floor planes plus its radius), i.e. what it could still turn into
+        motion. The reference, taken at the first row, is (E_0, B_0): B_0 the releasable energy
+        then; every inserted particle adds its releasable energy at insertion to B
+        (``book_inserted_energy``), so B is the releasable energy initially present plus all
+        supplied since.
+
+        Argument (work-energy theorem, e.g. Goldstein, Poole & Safko 2002, Classical Mechanics,
+        3rd ed., sec. 1.2): gravity is conservative and the contact laws are an elastic part plus
+        a dashpot and a Coulomb slider that only do negative work (Cundall & Strack 1979,
+        Geotechnique 29:47-65), so E + U_el never rises, U_el >= 0 the elastic energy stored in
+        the contacts. At the reference no contact is loaded (initial and inserted particles
+        touch nothing; a restart carries the reference over), so E(t) <= E_0 at all times: the
+        test is cumulative, E(t) - E_0 > ``stability.energy_growth`` x B -> InstabilityError.
+        A windowed test (E between two rows) would need U_el at the window's start, which a
+        contact in mid-impact legitimately returns as kinetic energy, so it cannot be made
+        free of false alarms without summing the contact springs. The tolerance covers
+        round-off, the static overlaps that put resting centres slightly below h_min and the
+        incremental tangential spring, whose energy is not exactly conserved when its stiffness
+        changes with the overlap. Because B counts only what can still be released (not
+        m |g| times the domain height), a few per cent created per impact in a scene whose
+        energy is mostly kinetic or stored above the floor stops the run; creation hidden by
+        larger dissipation elsewhere (a pile absorbing more than the step creates) is not seen
+        (that is the start-up impact check's job, pdem.impactcheck)."""
         if self._last_energy is None:
             return
-        energy, supply, best, best_id = self._last_energy
+        energy, releasable, best, best_id = self._last_energy
         if not math.isfinite(energy) or not math.isfinite(best):
             raise InstabilityError(f"step {self.step}, t = {self.time:.6g} s: non-finite kinetic "
                                    f"energy (particle {best_id}); {self._dt_advice()}")
         if self._energy_reference is None:
-            self._energy_reference = (energy, supply)
+            self._energy_reference = (energy, releasable)
             return
         e0, scale = self._energy_reference
+        if scale <= 0:
+            return
         growth = self.scene.stability.energy_growth
-        if scale > 0 and energy - e0 > growth * scale:
+        ratio = (energy - e0) / scale
+        self.energy_growth_max = max(self.energy_growth_max, ratio)
+        if ratio > growth:
             raise InstabilityError(
                 f"step {self.step}, t = {self.time:.6g} s: kinetic + gravitational energy rose by "
-                f"{energy - e0:.3g} J, {(energy - e0) / scale:.1%} of the {scale:.3g} J the scene can "
-                f"supply (limit stability.energy_growth = {growth}); contacts cannot create energy, "
-                f"so the integration is unstable (particle {best_id} has the most kinetic energy, "
+                f"{energy - e0:.3g} J above its start, {ratio:.1%} of the {scale:.3g} J the "
+                f"particles could release (present at the start or supplied since; limit "
+                f"stability.energy_growth = {growth}); contacts cannot create energy, so the "
+                f"integration is unstable (particle {best_id} has the most kinetic energy, "
                 f"{best:.3g} J); {self._dt_advice()}")
 
-    def book_inserted_energy(self, energy_here: float, n_new: int, mass_each: float,
-                             kinetic_each: float) -> None:
+    def book_inserted_energy(self, energy_here: float, releasable: float) -> None:
         """Keep the energy monitor's balance when particles are inserted (pdem.insertion).
 
-        energy_here [J]: kinetic + gravitational energy of the new particles this rank owns; it
-        is booked like negative removal. n_new (global), mass_each [kg], kinetic_each [J]: the
-        new particles also raise the energy the scene can supply (their kinetic energy plus
-        m |g| H each), identically on every rank."""
+        energy_here [J]: kinetic + gravitational energy (-m x . g) of the new particles this
+        rank owns; it is booked like negative removal. releasable [J]: the releasable energy
+        (check_energy) of all new particles, the same on every rank; it raises the monitor's
+        budget B, as energy supplied to the scene."""
         self.removed_energy -= energy_here
         if self._energy_reference is not None:
             e0, scale = self._energy_reference
-            supply = n_new * (kinetic_each + mass_each * self._gravity_drop)
-            self._energy_reference = (e0, scale + supply)
+            self._energy_reference = (e0, scale + releasable)
 
     def check_stability(self) -> None:
         """Collective check of the last force evaluation (used after the final step)."""
-        ratio = self.comm.allreduce(float(self.last_overlap_ratio), "max")
-        self._check_overlap(ratio)
+        wall = self.last_wall_overlap_ratio if self._pending_tunnel is None else math.inf
+        worst = self.comm.allreduce_array(np.array([float(self.last_overlap_ratio), wall]),
+                                          "max")
+        if worst[1] > 1.0:
+            self._raise_tunnel()
+        self._check_overlap(float(worst[0]))
+
+    def _tunnel_report(self, arrays: dict, rows: np.ndarray, removed: bool = False):
+        """The row among ``rows`` whose centre lies deepest behind a plane wall, as a dict
+        (id, wall, depth [m], position, velocity, radius, removed), or None if none is behind.
+
+        ``arrays``: position, velocity, radius, gid of the rows (owned rows or those being
+        removed). Only planes: a rectangle is two-sided (pdem.walls), its distance is >= 0."""
+        best = None
+        if len(rows) == 0:
+            return None
+        pos = arrays["position"][rows]
+        rad = arrays["radius"][rows]
+        walls = self.walls
+        for w in range(walls.count):
+            if walls.kind[w] != WALL_PLANE:
+                continue
+            d = (pos - walls.point[w]) @ walls.normal[w]
+            k = int(np.argmax(-d / rad))
+            if d[k] < 0.0 and (best is None or -d[k] / rad[k] > best["ratio"]):
+                i = int(rows[k])
+                best = {"ratio": float(-d[k] / rad[k]), "id": int(arrays["gid"][i]), "wall": w,
+                        "depth": float(-d[k]), "position": arrays["position"][i].copy(),
+                        "velocity": arrays["velocity"][i].copy(), "radius": float(rad[k]),
+                        "removed": removed}
+        return best
+
+    def _raise_tunnel(self) -> None:
+        """Collective: name the particle deepest behind a plane wall and raise.
+
+        Called when the per-step reduction saw a wall overlap above the radius (a centre behind
+        a one-sided plane) or a particle removed from behind a plane; the search runs only then."""
+        mine = self._pending_tunnel
+        if mine is None:
+            n = self.n_owned
+            loc = self.local
+            mine = self._tunnel_report({"position": loc["position"][:n],
+                                        "velocity": loc["velocity"][:n],
+                                        "radius": loc["radius"][:n], "gid": loc["gid"][:n]},
+                                       np.arange(n))
+        reports = [r for r in self.comm.allgather(mine) if r is not None]
+        if not reports:  # cannot happen (the reduction saw one); keep the generic message
+            return
+        t = max(reports, key=lambda r: (r["ratio"], -r["id"]))
+        speed = float(np.linalg.norm(t["velocity"]))
+        per_step = speed * self.dt
+        r = t["radius"]
+        wall = describe_wall(self.scene.walls[t["wall"]], t["wall"])
+        where = ("; it then left the domain and was removed" if t["removed"] else "")
+        if per_step > 0.2 * r:
+            cause = (f"it moves {per_step:.3g} m = {per_step / r:.2f} radii per step at "
+                     f"{speed:.3g} m/s, too far for the wall's contact force to stop it within "
+                     "the few steps a contact lasts: the step is too coarse for this velocity "
+                     "(lower dt, or check where the velocity comes from: initial or inlet "
+                     "velocities, or an instability upstream)")
+        else:
+            cause = (f"it moves only {per_step:.3g} m = {per_step / r:.2f} radii per step "
+                     f"({speed:.3g} m/s), so the wall's contact did not hold it: the step is "
+                     "too coarse for the contact stiffness or the particle was driven into the "
+                     "wall by an instability")
+        raise InstabilityError(
+            f"step {self.step}, t = {self.time:.6g} s: particle {t['id']} (centre "
+            f"{_fmt_vec(t['position'])}, radius {r:.3g} m) has gone through {wall}: its centre "
+            f"is {t['depth']:.3g} m ({t['ratio']:.2f} radii) behind the plane{where}; {cause}; "
+            f"{self._dt_advice()}")
 
     def _check_overlap(self, ratio: float) -> None:
         limit = self.scene.stability.max_overlap_ratio
@@ -623,6 +758,10 @@ class Simulation:
         if pairs:
             frame.update(pairs)
         return frame
+
+
+def _fmt_vec(v) -> str:
+    return "[" + ", ".join(f"{float(c):.6g}" for c in v) + "]"
 
 
 def format_progress(row: dict, steps_per_second: float, eta: float) -> str:
@@ -747,6 +886,10 @@ def run_simulation(sim: Simulation, n_steps: int, out_dir: Path | None, *, log=p
             last_row = sim.diagnostics()
         sim.check_stability()
         checkpoint()
+    if root and math.isfinite(sim.energy_growth_max):
+        log(f"  energy monitor: largest rise of kinetic + gravitational energy above its start "
+            f"{sim.energy_growth_max:+.3%} of the releasable energy (stops above "
+            f"{scene.stability.energy_growth:.1%})")
     wall = time.perf_counter() - t_start
     counts = comm.allgather(sim.n_owned)
     removed_ids = comm.gather(list(sim.removed_ids), root=0) if comm.size > 1 else [sim.removed_ids]

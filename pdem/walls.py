@@ -174,3 +174,101 @@ def build_wall_list(pos, radius, n_owned, geom, skin, wall_hist):
                     wall_hist[h, c] = 0.0
         start[i + 1] = m
     return start, index[:m].copy()
+
+
+# ------------------------------------------------------------------ start-up and energy geometry
+
+def _fmt(v) -> str:
+    return "[" + ", ".join(f"{float(c):.6g}" for c in v) + "]"
+
+
+def describe_wall(wall, index: int) -> str:
+    """``walls[i] ('name'), a plane through P with normal N`` (or a rectangle's definition):
+    how an error message names a wall of the scene (``scene.walls[index]``)."""
+    label = f"walls[{index}]" + (f" ({wall.name!r})" if wall.name else "")
+    if wall.kind == "plane":
+        n = np.asarray(wall.normal, float)
+        return (f"{label}, a one-sided plane through {_fmt(wall.point)} with normal "
+                f"{_fmt(n / np.linalg.norm(n))} (particles belong on the side it points to)")
+    return (f"{label}, a rectangle with corner {_fmt(wall.corner)}, edge1 {_fmt(wall.edge1)}, "
+            f"edge2 {_fmt(wall.edge2)}")
+
+
+def check_regions_in_front(scene) -> None:
+    """Refuse (SceneError) a generated ``[[particles]]`` block or an ``[[inlets]]`` entry whose
+    region crosses a plane wall or lies behind it.
+
+    A plane is one-sided (module docstring): a centre behind it has overlap R - d > R, so the
+    first force step throws the particle out with a force of the order of the stiffness times
+    more than a radius. A region is in front of plane (p, n) when every corner c has
+    (c - p) . n >= 0; then every centre placed in the region shrunk by the radius (how blocks
+    and inlets place them) keeps a distance >= R from the plane, since shrinking by R per axis
+    raises the distance by R (|n_x| + |n_y| + |n_z|) >= R."""
+    from .scene import SceneError
+    regions = [(f"particles[{b}]", blk.region_lo, blk.region_hi)
+               for b, blk in enumerate(scene.particles) if blk.positions is None]
+    regions += [(f"inlets[{k}]", inl.region_lo, inl.region_hi)
+                for k, inl in enumerate(getattr(scene, "inlets", ()))]
+    for label, lo, hi in regions:
+        lo = np.asarray(lo, float)
+        hi = np.asarray(hi, float)
+        corners = np.array([[(lo, hi)[(k >> a) & 1][a] for a in range(3)] for k in range(8)])
+        extent = float(np.max(hi - lo))
+        for w, wall in enumerate(scene.walls):
+            if wall.kind != "plane":
+                continue
+            n = np.asarray(wall.normal, float)
+            n = n / np.linalg.norm(n)
+            d = (corners - np.asarray(wall.point, float)) @ n
+            # rounding of a corner exactly on the plane (d = 0 is allowed) must not refuse it
+            if d.min() < -1e-12 * max(extent, 1.0):
+                c = corners[int(np.argmin(d))]
+                where = "lies behind" if d.max() <= 0 else "crosses"
+                raise SceneError(
+                    f"{scene.source}: {label}.region = {{ lo = {_fmt(lo)}, hi = {_fmt(hi)} }} "
+                    f"{where} {describe_wall(wall, w)}: its corner {_fmt(c)} is {-d.min():.6g} m "
+                    "behind the plane; a particle placed there would start with an overlap "
+                    "larger than its radius; keep the region on the particle side of the wall")
+
+
+def lowest_centre_level(walls: "WallSet", up, domain_lo, domain_hi, radius: float) -> float:
+    """The lowest height ``up . x`` [m] a sphere centre of ``radius`` [m] can reach: the minimum
+    of up . x over the domain box (a centre leaving it is removed) intersected with the
+    half-spaces (x - p) . n >= radius of the plane walls (one-sided, so a sphere in front of a
+    plane stays in front; rectangles are finite and bound nothing, so they are left out, which
+    can only lower the level).
+
+    A linear programme in 3 unknowns, solved exactly by enumerating the vertices of the
+    feasible polyhedron (every triple of constraint planes with a regular 3 x 3 system; the
+    minimum of a linear function over a bounded polyhedron lies at a vertex: fundamental
+    theorem of linear programming, e.g. Chvatal 1983, Linear Programming, ch. 3). The box keeps
+    it bounded. ``up``: unit vector against gravity. If the walls leave no room at all, the
+    box's lowest corner."""
+    lo = np.asarray(domain_lo, float)
+    hi = np.asarray(domain_hi, float)
+    up = np.asarray(up, float)
+    A = [np.eye(3)[a] for a in range(3)] + [-np.eye(3)[a] for a in range(3)]
+    b = [lo[a] for a in range(3)] + [-hi[a] for a in range(3)]
+    for w in range(walls.count):
+        if walls.kind[w] == WALL_PLANE:
+            A.append(walls.normal[w])
+            b.append(float(walls.normal[w] @ walls.point[w]) + radius)
+    A = np.array(A)
+    b = np.array(b)
+    scale = max(float(np.max(np.abs(np.concatenate([lo, hi])))), 1e-300)
+    tol = 1e-9 * scale
+    best = math.inf
+    k = len(b)
+    for i in range(k):
+        for j in range(i + 1, k):
+            for m in range(j + 1, k):
+                M = A[[i, j, m]]
+                if abs(np.linalg.det(M)) < 1e-12:
+                    continue
+                x = np.linalg.solve(M, b[[i, j, m]])
+                if np.all(A @ x >= b - tol):
+                    best = min(best, float(up @ x))
+    if not math.isfinite(best):
+        best = float(min(up @ np.array([(lo, hi)[(c >> a) & 1][a] for a in range(3)])
+                         for c in range(8)))
+    return best
