@@ -163,14 +163,11 @@ class Simulation:
         self.last_contacts = 0
         self.last_wall_contacts = 0
         self.last_overlap_ratio = 0.0
-        # worst wall overlap / radius of the last force evaluation: above 1 only when a centre
-        # is behind a (one-sided) plane, i.e. a particle went through it
-        self.last_wall_overlap_ratio = 0.0
-        # a particle removed behind a plane (it tunnelled out of the domain): its report,
-        # raised collectively at the next reduction
+        # a particle found behind a (one-sided) plane, i.e. gone through it: its report, taken
+        # on the state that showed it and raised collectively at the next reduction
         self._pending_tunnel = None
         # per-step reduction buffers: (largest squared displacement, overlap ratio, NaN flag,
-        # wall overlap ratio)
+        # particle behind a plane flag)
         self._flags_in = np.zeros(4)
         self._flags_out = np.zeros(4)
         self.timers = {k: 0.0 for k in ("integrate", "rebuild", "ghosts", "pairs", "walls",
@@ -424,7 +421,13 @@ class Simulation:
         self.last_contacts = contacts
         self.last_wall_contacts = wall_contacts
         self.last_overlap_ratio = max(ratio, wratio)
-        self.last_wall_overlap_ratio = wratio
+        if wratio > 1.0 and self._pending_tunnel is None:
+            # wall overlap above the radius: only a centre behind a plane (rectangle distances
+            # are >= 0); the search runs only then
+            n = self.n_owned
+            self._pending_tunnel = self._tunnel_report(
+                {"position": loc["position"][:n], "velocity": loc["velocity"][:n],
+                 "radius": loc["radius"][:n], "gid": loc["gid"][:n]}, np.arange(n))
 
     def advance(self) -> None:
         """One velocity-Verlet step."""
@@ -440,12 +443,12 @@ class Simulation:
         send[0] = worst
         send[1] = self.last_overlap_ratio
         send[2] = 0.0 if math.isfinite(worst) else 1.0
-        send[3] = self.last_wall_overlap_ratio if self._pending_tunnel is None else math.inf
+        send[3] = 0.0 if self._pending_tunnel is None else 1.0
         self.comm.allreduce_into(send, flags, "max")
         if not math.isfinite(flags[0]) or flags[2] > 0:
             raise InstabilityError(f"step {self.step}, t = {self.time:.6g} s: non-finite particle "
                                    f"positions; {self._dt_advice()}")
-        if flags[3] > 1.0:
+        if flags[3] > 0:
             self._raise_tunnel()
         self._check_overlap(flags[1])
         # insertion is scheduled by time alone, so every rank takes the same decision
@@ -618,10 +621,10 @@ class Simulation:
 
     def check_stability(self) -> None:
         """Collective check of the last force evaluation (used after the final step)."""
-        wall = self.last_wall_overlap_ratio if self._pending_tunnel is None else math.inf
-        worst = self.comm.allreduce_array(np.array([float(self.last_overlap_ratio), wall]),
+        tunnel = 0.0 if self._pending_tunnel is None else 1.0
+        worst = self.comm.allreduce_array(np.array([float(self.last_overlap_ratio), tunnel]),
                                           "max")
-        if worst[1] > 1.0:
+        if worst[1] > 0:
             self._raise_tunnel()
         self._check_overlap(float(worst[0]))
 
@@ -653,19 +656,10 @@ class Simulation:
     def _raise_tunnel(self) -> None:
         """Collective: name the particle deepest behind a plane wall and raise.
 
-        Called when the per-step reduction saw a wall overlap above the radius (a centre behind
-        a one-sided plane) or a particle removed from behind a plane; the search runs only then."""
-        mine = self._pending_tunnel
-        if mine is None:
-            n = self.n_owned
-            loc = self.local
-            mine = self._tunnel_report({"position": loc["position"][:n],
-                                        "velocity": loc["velocity"][:n],
-                                        "radius": loc["radius"][:n], "gid": loc["gid"][:n]},
-                                       np.arange(n))
-        reports = [r for r in self.comm.allgather(mine) if r is not None]
-        if not reports:  # cannot happen (the reduction saw one); keep the generic message
-            return
+        Called when the per-step reduction saw a report on some rank: a wall overlap above the
+        radius in the last force evaluation (a centre behind a one-sided plane) or a particle
+        removed from behind a plane."""
+        reports = [r for r in self.comm.allgather(self._pending_tunnel) if r is not None]
         t = max(reports, key=lambda r: (r["ratio"], -r["id"]))
         speed = float(np.linalg.norm(t["velocity"]))
         per_step = speed * self.dt
