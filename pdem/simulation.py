@@ -36,7 +36,7 @@ from .neighbor import (build_adjacency, build_pair_list, count_history_per_parti
                        restore_history, store_history)
 from .timestep import choose_time_step
 from .walls import (WALL_PLANE, WallSet, build_wall_list, check_regions_in_front,
-                    describe_wall, lowest_centre_level)
+                    describe_wall, lowest_centre_level, rectangle_crossing)
 
 DIAGNOSTIC_COLUMNS = ["step", "time", "particles", "contacts", "wall_contacts",
                       "max_kinetic_energy", "max_kinetic_energy_id", "total_kinetic_energy",
@@ -126,6 +126,15 @@ class Simulation:
         skin = scene.neighbor.skin if scene.neighbor.skin is not None else 0.3 * r_max
         self.skin = float(skin) if skin > 0 else 1e-6
         self.ghost_width = 2.0 * r_max + self.skin
+        # A step crossing a rectangle (two-sided plate) without the overlap limit noticing moves
+        # the centre >= 2 R (1 - max_overlap_ratio); a neighbour-list rebuild follows any step
+        # whose displacement since the last build exceeds skin/2, so the crossing test runs on
+        # rebuild steps, or on every step when the skin is wide enough to hide such a step.
+        radii_min = [float(initial["radius"].min())] if len(initial["radius"]) else []
+        r_min = min(radii_min + [i.radius for i in getattr(scene, "inlets", ())], default=0.0)
+        self._rectangles = bool(np.any(self.walls.kind != WALL_PLANE))
+        self._cross_every_step = self._rectangles and (
+            0.5 * self.skin >= 2.0 * r_min * (1.0 - scene.stability.max_overlap_ratio))
 
         axis = decomposition_axis(scene)
         self.axis = axis
@@ -453,7 +462,10 @@ class Simulation:
         self._check_overlap(flags[1])
         # insertion is scheduled by time alone, so every rank takes the same decision
         insert_due = self.inserter is not None and self.inserter.due(self.step + 1, self.time + self.dt)
-        if flags[0] > (0.5 * self.skin) ** 2 or insert_due:
+        rebuild = flags[0] > (0.5 * self.skin) ** 2 or insert_due
+        if (rebuild or self._cross_every_step) and self._rectangles:
+            self._check_rectangle_crossing()
+        if rebuild:
             self._rebuild()
             self.timers["rebuild"] += time.perf_counter() - t1
         else:
@@ -653,6 +665,20 @@ class Simulation:
                         "removed": removed}
         return best
 
+    def _check_rectangle_crossing(self) -> None:
+        """Local: record (for the next reduction) an owned particle whose last step crossed a
+        rectangle wall (pdem.walls.rectangle_crossing)."""
+        if self._pending_tunnel is not None:
+            return
+        loc = self.local
+        i, w = rectangle_crossing(loc["position"], loc["velocity"], self.n_owned, self.dt,
+                                  self.wall_geometry)
+        if i >= 0:
+            self._pending_tunnel = {
+                "ratio": math.inf, "id": int(loc["gid"][i]), "wall": int(w), "depth": 0.0,
+                "position": loc["position"][i].copy(), "velocity": loc["velocity"][i].copy(),
+                "radius": float(loc["radius"][i]), "removed": False}
+
     def _raise_tunnel(self) -> None:
         """Collective: name the particle deepest behind a plane wall and raise.
 
@@ -665,7 +691,11 @@ class Simulation:
         per_step = speed * self.dt
         r = t["radius"]
         wall = describe_wall(self.scene.walls[t["wall"]], t["wall"])
-        where = ("; it then left the domain and was removed" if t["removed"] else "")
+        if self.walls.kind[t["wall"]] == WALL_PLANE:
+            where = (f"its centre is {t['depth']:.3g} m ({t['ratio']:.2f} radii) behind the plane"
+                     + ("; it then left the domain and was removed" if t["removed"] else ""))
+        else:
+            where = "in one step its centre crossed the plate from one face to the other"
         if per_step > 0.2 * r:
             cause = (f"it moves {per_step:.3g} m = {per_step / r:.2f} radii per step at "
                      f"{speed:.3g} m/s, too far for the wall's contact force to stop it within "
@@ -679,9 +709,8 @@ class Simulation:
                      "wall by an instability")
         raise InstabilityError(
             f"step {self.step}, t = {self.time:.6g} s: particle {t['id']} (centre "
-            f"{_fmt_vec(t['position'])}, radius {r:.3g} m) has gone through {wall}: its centre "
-            f"is {t['depth']:.3g} m ({t['ratio']:.2f} radii) behind the plane{where}; {cause}; "
-            f"{self._dt_advice()}")
+            f"{_fmt_vec(t['position'])}, radius {r:.3g} m) has gone through {wall}: {where}; "
+            f"{cause}; {self._dt_advice()}")
 
     def _check_overlap(self, ratio: float) -> None:
         limit = self.scene.stability.max_overlap_ratio

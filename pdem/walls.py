@@ -272,3 +272,39 @@ def lowest_centre_level(walls: "WallSet", up, domain_lo, domain_hi, radius: floa
         best = float(min(up @ np.array([(lo, hi)[(c >> a) & 1][a] for a in range(3)])
                          for c in range(8)))
     return best
+
+
+@njit(cache=True)
+def rectangle_crossing(pos, vel, n_owned, dt, geom):
+    """The first owned row whose last step, the segment from pos - dt vel to pos, crosses the
+    inside of a rectangle wall (the plate plane at a point within its edges), and that wall:
+    (row, wall), or (-1, -1).
+
+    A sphere cannot pass through a plate without its centre meeting the plate, where the
+    overlap is its whole radius; a step that carries it across in one go skips the contact
+    altogether (tunnelling). vel: the velocity of the drift, so pos - dt vel is the position
+    before it (velocity Verlet, pdem.integrate.kick_drift). Passing around an edge is not
+    crossing: the crossing point then lies outside the plate."""
+    n_walls = geom.shape[0]
+    for w in range(n_walls):
+        if geom[w, G_KIND] == WALL_PLANE:
+            continue
+        for i in range(n_owned):
+            rx = pos[i, 0] - geom[w, G_POINT]
+            ry = pos[i, 1] - geom[w, G_POINT + 1]
+            rz = pos[i, 2] - geom[w, G_POINT + 2]
+            s1 = rx * geom[w, G_NORMAL] + ry * geom[w, G_NORMAL + 1] + rz * geom[w, G_NORMAL + 2]
+            sv = (vel[i, 0] * geom[w, G_NORMAL] + vel[i, 1] * geom[w, G_NORMAL + 1]
+                  + vel[i, 2] * geom[w, G_NORMAL + 2]) * dt
+            s0 = s1 - sv
+            if not ((s0 > 0.0 and s1 < 0.0) or (s0 < 0.0 and s1 > 0.0)):
+                continue
+            f = s0 / sv      # fraction of the step at which the centre meets the plate plane
+            cx = rx - dt * vel[i, 0] * (1.0 - f)
+            cy = ry - dt * vel[i, 1] * (1.0 - f)
+            cz = rz - dt * vel[i, 2] * (1.0 - f)
+            u = cx * geom[w, G_AXIS1] + cy * geom[w, G_AXIS1 + 1] + cz * geom[w, G_AXIS1 + 2]
+            v = cx * geom[w, G_AXIS2] + cy * geom[w, G_AXIS2 + 1] + cz * geom[w, G_AXIS2 + 2]
+            if 0.0 <= u <= geom[w, G_LENGTH1] and 0.0 <= v <= geom[w, G_LENGTH2]:
+                return i, w
+    return -1, -1

@@ -271,9 +271,10 @@ name = "shelf"
     msg = str(info.value)
     assert "gen.toml: particles[0]: particle 1" in msg and "walls[1] ('shelf')" in msg
     assert "0.003 m < radius" in msg
-    # below the plane (negative signed distance) is an overlap too
+    # below the plane (negative signed distance): behind a one-sided plane, said so
     s = scene(explicit_block([(0.05, 0.05, 0.05)]), walls=walls)
-    with pytest.raises(SceneError, match=r"particle 0 .*walls\[1\].*-0\.05 m < radius"):
+    with pytest.raises(SceneError, match=r"particle 0 .*lies behind walls\[1\] \('shelf'\), a "
+                                         r"one-sided plane through \[0, 0, 0.1\].*-0\.05 m"):
         build_particles(s)
     # touching exactly is allowed (binary-exact numbers: 0.1 + 2^-7, radius 2^-7)
     s = scene(explicit_block([(0.05, 0.05, 0.1 + 2.0 ** -7)], radius=2.0 ** -7), walls=walls)

@@ -307,3 +307,60 @@ def test_inlet_behind_a_plane_cli_exit_2(tmp_path):
     assert out.returncode == 2, (out.stdout, out.stderr)
     assert "inlets[0].region" in out.stderr and "crosses walls[0] ('floor')" in out.stderr
     assert "Traceback" not in out.stderr
+
+
+# ------------------------------------------------------------------------------------------
+# rectangles (two-sided plates): no overlap above the radius, but a step can jump across
+# ------------------------------------------------------------------------------------------
+
+def plate_scene(vx: float, x0: float = -0.004, y0: float = 0.0) -> str:
+    """A sphere flying along x at a vertical plate x = 0, |y| <= 0.01, 0 <= z <= 0.02, in zero
+    gravity."""
+    return floor_scene(
+        "[[particles]]\nmaterial = \"alumina\"\nradius = 0.003\n"
+        f"positions = [[{x0}, {y0}, 0.01]]\nvelocities = [[{vx}, 0.0, 0.0]]\n").replace(
+        "gravity = [0.0, 0.0, -9.81]", "gravity = [0.0, 0.0, 0.0]").replace(
+        'name = "floor"\nkind = "plane"\npoint = [0.0, 0.0, 0.0]\nnormal = [0.0, 0.0, 2.0]\n',
+        'name = "plate"\nkind = "rectangle"\ncorner = [0.0, -0.01, 0.0]\n'
+        'edge1 = [0.0, 0.02, 0.0]\nedge2 = [0.0, 0.0, 0.02]\n')
+
+
+def test_jump_through_a_rectangle_stops_the_run():
+    """8000 m/s at dt = 1e-6 s: 8 mm per step carries the centre from 4 mm before the plate to
+    4 mm behind it, one radius clear of both faces, so no contact ever forms. Before, the run
+    went on (the sphere had passed through the plate)."""
+    sim = Simulation(parse_scene(plate_scene(8000.0)))
+    with pytest.raises(InstabilityError) as err:
+        run_simulation(sim, 20, None, log=lambda *a: None, write_frames=False)
+    msg = str(err.value)
+    assert msg.startswith("step 1, t = 1e-06 s: particle 0 (centre [0.004, 0, 0.01], radius "
+                          "0.003 m) has gone through walls[0] ('plate'), a rectangle with corner "
+                          "[0, -0.01, 0], edge1 [0, 0.02, 0], edge2 [0, 0, 0.02]: in one step its "
+                          "centre crossed the plate from one face to the other;")
+    assert "2.67 radii per step" in msg and "too coarse for this velocity" in msg
+
+
+def test_flying_past_a_rectangle_edge_is_not_tunnelling():
+    """The same jump 1 cm beside the plate's edge (|y| = 0.02 > 0.01) crosses its plane outside
+    the plate: the run goes on and the sphere keeps its velocity."""
+    sim = Simulation(parse_scene(plate_scene(8000.0, x0=-0.004, y0=0.02)))
+    run_simulation(sim, 3, None, log=lambda *a: None, write_frames=False)
+    assert sim.local["velocity"][0, 0] == 8000.0
+
+
+def test_sphere_deflected_over_a_rectangle_edge_is_not_tunnelling():
+    """A sphere at 5 m/s whose centre is 0.9 radii above the plate's top edge hits the edge
+    (dt = 0.3 t_Rayleigh) and is thrown up and over it (contact normal 64 degrees above the
+    horizontal: v -> (3.2, 3.7) m/s for e = 0.9): its centre crosses the plate plane above the
+    plate, which is no crossing, and the run goes on. Every step is tested."""
+    text = plate_scene(5.0, x0=-0.004).replace("positions = [[-0.004, 0.0, 0.01]]",
+                                              "positions = [[-0.004, 0.0, 0.0227]]")
+    assert "dt = 1e-6\n" in text
+    # a skin below the 2.5 um step: every step rebuilds, so the crossing test sees every step
+    text = text.replace("[output]", "[neighbor]\nskin = 1e-7\n[output]")
+    sim = Simulation(parse_scene(text.replace("dt = 1e-6\n", "dt = 5e-7\n")))
+    run_simulation(sim, 6000, None, log=lambda *a: None, write_frames=False)
+    x, _, z = sim.local["position"][0]
+    v = sim.local["velocity"][0]
+    assert x > 0.004 and z > 0.0227            # past the plate, lifted by the edge contact
+    assert v[0] > 2.0 and v[2] > 2.0
