@@ -90,8 +90,9 @@ Sections and keys ("required" = no default; every other key may be left out):
     auto); ``imbalance_threshold`` > 1 (default 1.1).
 ``[stability]`` (optional): ``max_overlap_ratio`` in (0, 1) (default 0.05); ``energy_growth`` > 0
 (default 0.05): the run stops when kinetic plus gravitational energy rises above its initial value
-by this fraction of the energy the scene can supply (initial kinetic energy plus m |g| times the
-domain height along gravity, summed over particles), since contacts only dissipate.
+by this fraction of the releasable energy (kinetic energy plus m |g| times the height above the
+lowest level each particle can reach, at the start plus what inlets supply; see
+``Simulation.check_energy``), since contacts only dissipate.
 ``max_restitution_error`` > 0 (default 0.1): ``pdem run`` first simulates one particle-particle
 and one particle-wall impact at max_impact_speed with the run's dt (pdem.impactcheck) and
 refuses (exit 2, unless ``--force``) when the measured restitution is off by more than this
@@ -240,7 +241,7 @@ class DecompositionSettings:
 class StabilitySettings:
     max_overlap_ratio: float = 0.05  # overlap / smaller radius that stops the run (exit 3)
     energy_growth: float = 0.05      # allowed rise of kinetic + gravitational energy, as a
-                                     # fraction of the energy the scene can supply (exit 3)
+                                     # fraction of the releasable energy (exit 3)
     max_dt_ratio: float = 3.0        # dt / t_Rayleigh above which `pdem run` refuses to start
     max_restitution_error: float = 0.1  # start-up impact check (pdem.impactcheck) limit
                                      # without --force (exit 2)

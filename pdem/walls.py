@@ -7,6 +7,12 @@ of the plate (faces, edges and corners; both faces are active). The contact norm
 to the particle centre and the overlap is R - d. The contact force is the same law as between
 particles with R* = R_i and M* = m_i (``pdem.contact.kernel.contact_law``, evaluated in blocks by
 ``pdem.forces.wall_forces`` for the walls listed by ``build_wall_list``).
+
+A centre behind a plane has an overlap above its radius and would be thrown out by a force far
+beyond any real contact; such a state is never legitimate. Starts that would create it are
+refused (``check_regions_in_front``, and pdem.generate for explicit particles), and a run whose
+particle gets there (a step too coarse for its speed) is stopped by the simulation, which also
+stops a step that carries a centre across a rectangle (``rectangle_crossing``).
 """
 from __future__ import annotations
 
