@@ -165,6 +165,27 @@ def test_monitor_budget_counts_inserted_energy_and_lowest_level():
     assert budget == pytest.approx(MASS * G * (0.05 - R), rel=1e-12)
 
 
+def test_inserted_particles_raise_the_budget_by_their_releasable_energy():
+    """An inlet pours 10 spheres at -1 m/s, 5-8 cm above the floor; while they fall freely
+    (0.3 ms, no contact) velocity Verlet conserves 1/2 m v^2 + m g z exactly, so the budget must
+    equal sum 1/2 m v^2 + m g (z - R) of the state (R: the floor level the centres can reach)
+    and the energy may not have risen (the step that inserts a particle ends with its half
+    kick, booked with it)."""
+    inlet = ("[[inlets]]\nmaterial = \"alumina\"\nradius = 0.003\ncount = 10\nrate = 1e5\n"
+             "velocity = [0.0, 0.0, -1.0]\n"
+             "region = { lo = [-0.02, -0.02, 0.05], hi = [0.02, 0.02, 0.08] }\n")
+    sim = Simulation(parse_scene(floor_scene("", inlet)))
+    run_simulation(sim, 300, None, log=lambda *a: None, write_frames=False)
+    n = sim.n_owned
+    assert n == 10
+    v = sim.local["velocity"][:n]
+    z = sim.local["position"][:n, 2]
+    m = sim.local["mass"][:n]
+    expected = float(np.sum(0.5 * m * np.einsum("ij,ij->i", v, v) + m * G * (z - R)))
+    assert sim._energy_reference[1] == pytest.approx(expected, rel=1e-9)
+    assert abs(sim.energy_growth_max) < 1e-10
+
+
 # ------------------------------------------------------------------------------------------
 # one-sided planes: refused starts
 # ------------------------------------------------------------------------------------------
