@@ -3,7 +3,9 @@
 One step (velocity Verlet, pdem.integrate):
 1. half kick + drift of the owned rows (also yields the largest displacement since the last
    neighbour-list build);
-2. one small reduction: rebuild needed? (max displacement > skin/2), worst overlap, NaN seen;
+2. one small reduction: rebuild needed? (max displacement > skin/2), worst overlap, NaN seen,
+   a particle gone through a wall (its centre found behind a plane, or a step across a
+   rectangle, tested on rebuild steps: ``_check_rectangle_crossing``);
 3. on rebuild: store contact springs per particle, remove particles that left the domain,
    rebalance slabs if needed, migrate, build ghosts, rebuild the pair list and restore springs;
    otherwise refresh only the ghost fields that change every step;
