@@ -913,8 +913,8 @@ def run_simulation(sim: Simulation, n_steps: int, out_dir: Path | None, *, log=p
         checkpoint()
     if root and math.isfinite(sim.energy_growth_max):
         log(f"  energy monitor: largest rise of kinetic + gravitational energy above its start "
-            f"{sim.energy_growth_max:+.3%} of the releasable energy (stops above "
-            f"{scene.stability.energy_growth:.1%})")
+            f"{sim.energy_growth_max:+.3g} of the releasable energy (stops above "
+            f"{scene.stability.energy_growth:g})")
     wall = time.perf_counter() - t_start
     counts = comm.allgather(sim.n_owned)
     removed_ids = comm.gather(list(sim.removed_ids), root=0) if comm.size > 1 else [sim.removed_ids]
