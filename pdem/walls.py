@@ -7,6 +7,12 @@ of the plate (faces, edges and corners; both faces are active). The contact norm
 to the particle centre and the overlap is R - d. The contact force is the same law as between
 particles with R* = R_i and M* = m_i (``pdem.contact.kernel.contact_law``, evaluated in blocks by
 ``pdem.forces.wall_forces`` for the walls listed by ``build_wall_list``).
+
+A centre behind a plane has an overlap above its radius and would be thrown out by a force far
+beyond any real contact; such a state is never legitimate. Starts that would create it are
+refused (``check_regions_in_front``, and pdem.generate for explicit particles), and a run whose
+particle gets there (a step too coarse for its speed) is stopped by the simulation, which also
+stops a step that carries a centre across a rectangle (``rectangle_crossing``).
 """
 from __future__ import annotations
 
@@ -174,3 +180,137 @@ def build_wall_list(pos, radius, n_owned, geom, skin, wall_hist):
                     wall_hist[h, c] = 0.0
         start[i + 1] = m
     return start, index[:m].copy()
+
+
+# ------------------------------------------------------------------ start-up and energy geometry
+
+def _fmt(v) -> str:
+    return "[" + ", ".join(f"{float(c):.6g}" for c in v) + "]"
+
+
+def describe_wall(wall, index: int) -> str:
+    """``walls[i] ('name'), a plane through P with normal N`` (or a rectangle's definition):
+    how an error message names a wall of the scene (``scene.walls[index]``)."""
+    label = f"walls[{index}]" + (f" ({wall.name!r})" if wall.name else "")
+    if wall.kind == "plane":
+        n = np.asarray(wall.normal, float)
+        return (f"{label}, a one-sided plane through {_fmt(wall.point)} with normal "
+                f"{_fmt(n / np.linalg.norm(n))} (particles belong on the side it points to)")
+    return (f"{label}, a rectangle with corner {_fmt(wall.corner)}, edge1 {_fmt(wall.edge1)}, "
+            f"edge2 {_fmt(wall.edge2)}")
+
+
+def check_regions_in_front(scene) -> None:
+    """Refuse (SceneError) a generated ``[[particles]]`` block or an ``[[inlets]]`` entry whose
+    region crosses a plane wall or lies behind it.
+
+    A plane is one-sided (module docstring): a centre behind it has overlap R - d > R, so the
+    first force step throws the particle out with a force of the order of the stiffness times
+    more than a radius. A region is in front of plane (p, n) when every corner c has
+    (c - p) . n >= 0; then every centre placed in the region shrunk by the radius (how blocks
+    and inlets place them) keeps a distance >= R from the plane, since shrinking by R per axis
+    raises the distance by R (|n_x| + |n_y| + |n_z|) >= R."""
+    from .scene import SceneError
+    regions = [(f"particles[{b}]", blk.region_lo, blk.region_hi)
+               for b, blk in enumerate(scene.particles) if blk.positions is None]
+    regions += [(f"inlets[{k}]", inl.region_lo, inl.region_hi)
+                for k, inl in enumerate(getattr(scene, "inlets", ()))]
+    for label, lo, hi in regions:
+        lo = np.asarray(lo, float)
+        hi = np.asarray(hi, float)
+        corners = np.array([[(lo, hi)[(k >> a) & 1][a] for a in range(3)] for k in range(8)])
+        extent = float(np.max(hi - lo))
+        for w, wall in enumerate(scene.walls):
+            if wall.kind != "plane":
+                continue
+            n = np.asarray(wall.normal, float)
+            n = n / np.linalg.norm(n)
+            d = (corners - np.asarray(wall.point, float)) @ n
+            # rounding of a corner exactly on the plane (d = 0 is allowed) must not refuse it
+            if d.min() < -1e-12 * max(extent, 1.0):
+                c = corners[int(np.argmin(d))]
+                where = "lies behind" if d.max() <= 0 else "crosses"
+                raise SceneError(
+                    f"{scene.source}: {label}.region = {{ lo = {_fmt(lo)}, hi = {_fmt(hi)} }} "
+                    f"{where} {describe_wall(wall, w)}: its corner {_fmt(c)} is {-d.min():.6g} m "
+                    "behind the plane; a particle placed there would start with an overlap "
+                    "larger than its radius; keep the region on the particle side of the wall")
+
+
+def lowest_centre_level(walls: "WallSet", up, domain_lo, domain_hi, radius: float) -> float:
+    """The lowest height ``up . x`` [m] a sphere centre of ``radius`` [m] can reach: the minimum
+    of up . x over the domain box (a centre leaving it is removed) intersected with the
+    half-spaces (x - p) . n >= radius of the plane walls (one-sided, so a sphere in front of a
+    plane stays in front; rectangles are finite and bound nothing, so they are left out, which
+    can only lower the level).
+
+    A linear programme in 3 unknowns, solved exactly by enumerating the vertices of the
+    feasible polyhedron (every triple of constraint planes with a regular 3 x 3 system; the
+    minimum of a linear function over a bounded polyhedron lies at a vertex: fundamental
+    theorem of linear programming, e.g. Chvatal 1983, Linear Programming, ch. 3). The box keeps
+    it bounded. ``up``: unit vector against gravity. If the walls leave no room at all, the
+    box's lowest corner."""
+    lo = np.asarray(domain_lo, float)
+    hi = np.asarray(domain_hi, float)
+    up = np.asarray(up, float)
+    A = [np.eye(3)[a] for a in range(3)] + [-np.eye(3)[a] for a in range(3)]
+    b = [lo[a] for a in range(3)] + [-hi[a] for a in range(3)]
+    for w in range(walls.count):
+        if walls.kind[w] == WALL_PLANE:
+            A.append(walls.normal[w])
+            b.append(float(walls.normal[w] @ walls.point[w]) + radius)
+    A = np.array(A)
+    b = np.array(b)
+    scale = max(float(np.max(np.abs(np.concatenate([lo, hi])))), 1e-300)
+    tol = 1e-9 * scale
+    best = math.inf
+    k = len(b)
+    for i in range(k):
+        for j in range(i + 1, k):
+            for m in range(j + 1, k):
+                M = A[[i, j, m]]
+                if abs(np.linalg.det(M)) < 1e-12:
+                    continue
+                x = np.linalg.solve(M, b[[i, j, m]])
+                if np.all(A @ x >= b - tol):
+                    best = min(best, float(up @ x))
+    if not math.isfinite(best):
+        best = float(min(up @ np.array([(lo, hi)[(c >> a) & 1][a] for a in range(3)])
+                         for c in range(8)))
+    return best
+
+
+@njit(cache=True)
+def rectangle_crossing(pos, vel, n_owned, dt, geom):
+    """The first owned row whose last step, the segment from pos - dt vel to pos, crosses the
+    inside of a rectangle wall (the plate plane at a point within its edges), and that wall:
+    (row, wall), or (-1, -1).
+
+    A sphere cannot pass through a plate without its centre meeting the plate, where the
+    overlap is its whole radius; a step that carries it across in one go skips the contact
+    altogether (tunnelling). vel: the velocity of the drift, so pos - dt vel is the position
+    before it (velocity Verlet, pdem.integrate.kick_drift). Passing around an edge is not
+    crossing: the crossing point then lies outside the plate."""
+    n_walls = geom.shape[0]
+    for w in range(n_walls):
+        if geom[w, G_KIND] == WALL_PLANE:
+            continue
+        for i in range(n_owned):
+            rx = pos[i, 0] - geom[w, G_POINT]
+            ry = pos[i, 1] - geom[w, G_POINT + 1]
+            rz = pos[i, 2] - geom[w, G_POINT + 2]
+            s1 = rx * geom[w, G_NORMAL] + ry * geom[w, G_NORMAL + 1] + rz * geom[w, G_NORMAL + 2]
+            sv = (vel[i, 0] * geom[w, G_NORMAL] + vel[i, 1] * geom[w, G_NORMAL + 1]
+                  + vel[i, 2] * geom[w, G_NORMAL + 2]) * dt
+            s0 = s1 - sv
+            if not ((s0 > 0.0 and s1 < 0.0) or (s0 < 0.0 and s1 > 0.0)):
+                continue
+            f = s0 / sv      # fraction of the step at which the centre meets the plate plane
+            cx = rx - dt * vel[i, 0] * (1.0 - f)
+            cy = ry - dt * vel[i, 1] * (1.0 - f)
+            cz = rz - dt * vel[i, 2] * (1.0 - f)
+            u = cx * geom[w, G_AXIS1] + cy * geom[w, G_AXIS1 + 1] + cz * geom[w, G_AXIS1 + 2]
+            v = cx * geom[w, G_AXIS2] + cy * geom[w, G_AXIS2 + 1] + cz * geom[w, G_AXIS2 + 2]
+            if 0.0 <= u <= geom[w, G_LENGTH1] and 0.0 <= v <= geom[w, G_LENGTH2]:
+                return i, w
+    return -1, -1
