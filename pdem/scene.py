@@ -948,7 +948,7 @@ def _parse_optional_sections(r: _Reader, doc: dict):
                                        "stability.max_restitution_error", 0.1,
                                        _up_to(MAX_COEFFICIENT)),
         max_energy_gain=r.number(t, "max_energy_gain", "stability.max_energy_gain", 1e-3,
-                                 _up_to(MAX_COEFFICIENT)))
+                                 _up_to(MAX_ENERGY_GROWTH)))
     return neighbor, decomposition, stability
 
 

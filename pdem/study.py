@@ -815,8 +815,9 @@ def write_report(record: dict, results: list) -> str:
                      + (" That is too short to judge: the particles are still in free fall, "
                         "there have been no contacts yet. pdem's scene notes (pdem/scenes/"
                         "sandpile.toml) record that at this dt head-on impacts gain energy and "
-                        "that the stability monitor stops the run at about t = 0.15 s; run with "
-                        "`--duration 0.2` or more to see it." if end < 0.15 else
+                        "that the stability monitor stops the run at about t = 0.14 s, just after "
+                        "the first spheres land; run with `--duration 0.2` or more to see it."
+                        if end < 0.14 else
                         " At this dt the paper's choice held up over the simulated span.") + "\n")
         else:
             L.append(f"\"reduction 1\" at the paper's dt did not run: {pd['reason']}\n")

@@ -680,7 +680,7 @@ def test_max_energy_gain_default_and_invalid():
     assert load_scene("two-spheres").stability.max_energy_gain == 1e-3
     text = embedded_scene_text("two-spheres").replace(
         "[output]", "[stability]\nmax_energy_gain = 0\n\n[output]", 1)
-    with pytest.raises(SceneError, match=r"s.toml: stability.max_energy_gain = 0: must be > 0"):
+    with pytest.raises(SceneError, match=r"s.toml: stability.max_energy_gain = 0: must be in \(0, 1e\+12\]"):
         parse_scene(text, source="s.toml")
 
 

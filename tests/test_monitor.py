@@ -120,7 +120,8 @@ def test_coarse_step_energy_creation_is_stopped():
     more than 5 % (energy_growth) above the start, of the sphere's releasable energy
     (1/2 m v^2, computed here by hand). The former budget (that plus m g times the domain
     height, 0.51 m) would have tolerated twice that rise."""
-    sim = Simulation(parse_scene(shuttle_text(2.5 * rayleigh())))
+    # the start-up check refuses this step (its point): force it to test the monitor behind it
+    sim = Simulation(parse_scene(shuttle_text(2.5 * rayleigh())), force=True)
     e0 = mechanical_energy(sim)
     releasable = 0.5 * MASS * 3.0 ** 2
     assert e0 == pytest.approx(releasable, rel=1e-12)
@@ -277,30 +278,33 @@ def test_inlet_region_behind_a_plane_is_refused():
 # one-sided planes: tunnelling during the run
 # ------------------------------------------------------------------------------------------
 
-def fast_particle(vz: float, z0: float = 0.004) -> str:
+def fast_particle(vz: float, dt: float, z0: float = 0.004) -> str:
+    """Speeds are bounded by the scene parser (1000 m/s), so a jump of several radii per step
+    takes a coarse dt; the start-up check refuses that (force=True / --force runs it)."""
     return floor_scene("[[particles]]\nmaterial = \"alumina\"\nradius = 0.003\n"
-                       f"positions = [[0.0, 0.0, {z0}]]\nvelocities = [[0.0, 0.0, {vz}]]\n")
+                       f"positions = [[0.0, 0.0, {z0}]]\nvelocities = [[0.0, 0.0, {vz}]]\n"
+                       ).replace("dt = 1e-6\n", f"dt = {dt!r}\n")
 
 
 def test_particle_through_a_plane_stops_the_run():
-    """-5000 m/s at dt = 1e-6 s: 5 mm = 1.7 radii per step; after the first step the centre,
+    """-1000 m/s at dt = 5e-6 s: 5 mm = 1.7 radii per step; after the first step the centre,
     4 mm above the floor before, is 1 mm behind it. Before, only the generic overlap limit
     fired (overlap/R > 1, no particle or wall named)."""
-    sim = Simulation(parse_scene(fast_particle(-5000.0)))
+    sim = Simulation(parse_scene(fast_particle(-1000.0, 5e-6)), force=True)
     with pytest.raises(InstabilityError) as err:
         run_simulation(sim, 20, None, log=lambda *a: None, write_frames=False)
     msg = str(err.value)
     assert "particle 0 (centre [0, 0, -0.001], radius 0.003 m) has gone through " + FLOOR in msg
-    assert msg.startswith("step 1, t = 1e-06 s: particle 0")
+    assert msg.startswith("step 1, t = 5e-06 s: particle 0")
     assert "its centre is 0.001 m (0.33 radii) behind the plane;" in msg
-    assert "0.005 m = 1.67 radii per step at 5e+03 m/s" in msg
+    assert "0.005 m = 1.67 radii per step at 1e+03 m/s" in msg
     assert "the step is too coarse for this velocity" in msg and "t_Rayleigh" in msg
 
 
 def test_particle_through_a_plane_and_out_of_the_domain_stops_the_run():
-    """-60000 m/s: 6 cm per step, from 4 mm above the floor straight out of the domain's
+    """-1000 m/s at dt = 6e-5 s: 6 cm per step, from 4 mm above the floor straight out of the domain's
     bottom (-0.05 m). Before, it was removed as having "left the domain" and the run went on."""
-    sim = Simulation(parse_scene(fast_particle(-60000.0)))
+    sim = Simulation(parse_scene(fast_particle(-1000.0, 6e-5)), force=True)
     with pytest.raises(InstabilityError) as err:
         run_simulation(sim, 20, None, log=lambda *a: None, write_frames=False)
     msg = str(err.value)
@@ -309,7 +313,7 @@ def test_particle_through_a_plane_and_out_of_the_domain_stops_the_run():
 
 
 def test_tunnelling_cli_exit_3(tmp_path):
-    (tmp_path / "fast.toml").write_text(fast_particle(-5000.0))
+    (tmp_path / "fast.toml").write_text(fast_particle(-1000.0, 5e-6))
     out = subprocess.run([sys.executable, "-m", "pdem", "run", "fast.toml", "--steps", "20",
                           "--no-frames", "--force", "--out", "o"], cwd=tmp_path,
                          capture_output=True, text=True, timeout=300)
@@ -334,7 +338,7 @@ def test_inlet_behind_a_plane_cli_exit_2(tmp_path):
 # rectangles (two-sided plates): no overlap above the radius, but a step can jump across
 # ------------------------------------------------------------------------------------------
 
-def plate_scene(vx: float, x0: float = -0.004, y0: float = 0.0) -> str:
+def plate_scene(vx: float, x0: float = -0.004, y0: float = 0.0, dt: str = "1e-6") -> str:
     """A sphere flying along x at a vertical plate x = 0, |y| <= 0.01, 0 <= z <= 0.02, in zero
     gravity."""
     return floor_scene(
@@ -343,18 +347,19 @@ def plate_scene(vx: float, x0: float = -0.004, y0: float = 0.0) -> str:
         "gravity = [0.0, 0.0, -9.81]", "gravity = [0.0, 0.0, 0.0]").replace(
         'name = "floor"\nkind = "plane"\npoint = [0.0, 0.0, 0.0]\nnormal = [0.0, 0.0, 2.0]\n',
         'name = "plate"\nkind = "rectangle"\ncorner = [0.0, -0.01, 0.0]\n'
-        'edge1 = [0.0, 0.02, 0.0]\nedge2 = [0.0, 0.0, 0.02]\n')
+        'edge1 = [0.0, 0.02, 0.0]\nedge2 = [0.0, 0.0, 0.02]\n').replace(
+        "dt = 1e-6\n", f"dt = {dt}\n")
 
 
 def test_jump_through_a_rectangle_stops_the_run():
-    """8000 m/s at dt = 1e-6 s: 8 mm per step carries the centre from 4 mm before the plate to
+    """1000 m/s at dt = 8e-6 s: 8 mm per step carries the centre from 4 mm before the plate to
     4 mm behind it, one radius clear of both faces, so no contact ever forms. Before, the run
     went on (the sphere had passed through the plate)."""
-    sim = Simulation(parse_scene(plate_scene(8000.0)))
+    sim = Simulation(parse_scene(plate_scene(1000.0, dt="8e-6")), force=True)
     with pytest.raises(InstabilityError) as err:
         run_simulation(sim, 20, None, log=lambda *a: None, write_frames=False)
     msg = str(err.value)
-    assert msg.startswith("step 1, t = 1e-06 s: particle 0 (centre [0.004, 0, 0.01], radius "
+    assert msg.startswith("step 1, t = 8e-06 s: particle 0 (centre [0.004, 0, 0.01], radius "
                           "0.003 m) has gone through walls[0] ('plate'), a rectangle with corner "
                           "[0, -0.01, 0], edge1 [0, 0.02, 0], edge2 [0, 0, 0.02]: in one step its "
                           "centre crossed the plate from one face to the other;")
@@ -364,9 +369,9 @@ def test_jump_through_a_rectangle_stops_the_run():
 def test_flying_past_a_rectangle_edge_is_not_tunnelling():
     """The same jump 1 cm beside the plate's edge (|y| = 0.02 > 0.01) crosses its plane outside
     the plate: the run goes on and the sphere keeps its velocity."""
-    sim = Simulation(parse_scene(plate_scene(8000.0, x0=-0.004, y0=0.02)))
+    sim = Simulation(parse_scene(plate_scene(1000.0, x0=-0.004, y0=0.02, dt="8e-6")), force=True)
     run_simulation(sim, 3, None, log=lambda *a: None, write_frames=False)
-    assert sim.local["velocity"][0, 0] == 8000.0
+    assert sim.local["velocity"][0, 0] == 1000.0
 
 
 def test_sphere_deflected_over_a_rectangle_edge_is_not_tunnelling():

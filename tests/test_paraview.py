@@ -1,8 +1,8 @@
-"""The output of a two-rank run opened by real ParaView (pvpython, headless under xvfb-run) and,
+"""The output of a two-rank run opened by real ParaView (pvpython, headless on an Xvfb) and,
 lighter, by the readers of the PyPI ``vtk`` wheel.
 
 ParaView: Debian's ``paraview`` + ``python3-paraview`` packages (``pvpython``) and ``xvfb``
-(``xvfb-run``); .ci/run installs them where apt-get is available. The pvpython script opens
+(``Xvfb``); .ci/run installs them where apt-get is available. The pvpython script opens
 particles.xmf with ParaView's XDMF 3 reader and particles.pvd with its PVD reader, checks point
 counts, time steps and array names against the HDF5 file, and renders the spheres (glyphs scaled
 by radius) with the walls to a PNG.
@@ -110,12 +110,36 @@ PV_SCRIPT = textwrap.dedent('''
 ''')
 
 
+def run_pvpython(args: list, timeout: float = 300) -> subprocess.CompletedProcess:
+    """pvpython on a display of its own: DISPLAY when set, else an Xvfb started here that
+    picks a free display number itself (-displayfd) and takes no authority file, so that
+    neither a concurrent X server nor a temporary Xauthority (xvfb-run's) can leave ParaView
+    without a connection: its X render window aborts the process when it has none."""
+    cmd = ["pvpython", "--force-offscreen-rendering"] + [str(a) for a in args]
+    if os.environ.get("DISPLAY") or shutil.which("Xvfb") is None:
+        return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+    read_fd, write_fd = os.pipe()
+    server = subprocess.Popen(["Xvfb", "-displayfd", str(write_fd), "-screen", "0", "1024x768x24",
+                               "-nolisten", "tcp"], pass_fds=(write_fd,),
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    os.close(write_fd)
+    try:
+        with os.fdopen(read_fd) as ready:
+            number = ready.readline().strip()     # written once the server accepts clients
+        assert number.isdigit(), f"Xvfb did not start: {server.stderr.read().decode()[-2000:]}"
+        env = dict(os.environ, DISPLAY=f":{number}")
+        return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
+    finally:
+        server.terminate()
+        server.wait(timeout=30)
+
+
 def paraview_missing() -> str | None:
     if shutil.which("pvpython") is None:
         return ("pvpython not found on PATH: install ParaView's Python (Debian/Ubuntu: "
                 "apt-get install paraview python3-paraview xvfb)")
-    if shutil.which("xvfb-run") is None and not os.environ.get("DISPLAY"):
-        return "no DISPLAY and xvfb-run not found on PATH (Debian/Ubuntu: apt-get install xvfb)"
+    if shutil.which("Xvfb") is None and not os.environ.get("DISPLAY"):
+        return "no DISPLAY and Xvfb not found on PATH (Debian/Ubuntu: apt-get install xvfb)"
     return None
 
 
@@ -127,10 +151,7 @@ def test_paraview_reads_and_renders_a_two_rank_run(two_rank_run, tmp_path):
     script = tmp_path / "check.py"
     script.write_text(PV_SCRIPT)
     png = tmp_path / "spheres.png"
-    cmd = ["pvpython", "--force-offscreen-rendering", str(script), str(out), str(png)]
-    if shutil.which("xvfb-run"):
-        cmd = ["xvfb-run", "-a", "-s", "-screen 0 1024x768x24"] + cmd
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    proc = run_pvpython([script, out, png])
     lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("PVRESULT ")]
     assert proc.returncode == 0 and lines, proc.stdout[-3000:] + proc.stderr[-3000:]
     res = json.loads(lines[-1][len("PVRESULT "):])
@@ -264,10 +285,7 @@ def test_paraview_opens_every_frame_of_the_readme_run_in_every_reader(sandpile_r
     out, times, counts = sandpile_run
     script = tmp_path / "readers.py"
     script.write_text(PV_READERS_SCRIPT)
-    cmd = ["pvpython", "--force-offscreen-rendering", str(script), str(out)]
-    if shutil.which("xvfb-run"):
-        cmd = ["xvfb-run", "-a", "-s", "-screen 0 1024x768x24"] + cmd
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    proc = run_pvpython([script, out])
     started = [ln.split()[1] for ln in proc.stdout.splitlines() if ln.startswith("START ")]
     results = {ln.split()[1]: json.loads(ln.split(" ", 2)[2])
                for ln in proc.stdout.splitlines() if ln.startswith("PVREADER ")}

@@ -134,7 +134,8 @@ def scene_text(particles, interactions, walls=(), *, normal="hertz", damping="no
 
 
 def make_sim(text, dt):
-    return Simulation(parse_scene(text, source="test.toml", name="t"), dt=dt)
+    # the impacts are measured here, mis-resolved ones included: no start-up refusal
+    return Simulation(parse_scene(text, source="test.toml", name="t"), dt=dt, check_impacts=False)
 
 
 def row_of(sim, gid):
