@@ -248,7 +248,10 @@ def settled_simulation(n: int, dt: float, comm, keep_velocities: bool = False,
     original = simmod.build_particles
     simmod.build_particles = lambda _scene: {k: v.copy() for k, v in arrays.items()}
     try:
-        sim = simmod.Simulation(scene, comm, dt=dt)
+        # no start-up impact check: its micro-impacts would be built by the patched
+        # build_particles, and the bed is timed at the paper's step on purpose (a settled bed
+        # has no 3 m/s impacts; the check refuses that step for them)
+        sim = simmod.Simulation(scene, comm, dt=dt, check_impacts=False)
     finally:
         simmod.build_particles = original
     return sim
