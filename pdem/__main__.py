@@ -1,4 +1,4 @@
-"""``python -m pdem``: see pdem.cli."""
+"""``python -m pdem``: see pdem.app.cli."""
 import os
 import sys
 
@@ -8,6 +8,6 @@ import sys
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
-from .cli import main  # noqa: E402
+from pdem.app.cli import main  # noqa: E402
 
 sys.exit(main())

@@ -3,7 +3,7 @@
 
 What it measures
 ----------------
-Particle-steps per second (N x steps / wall seconds) of ``pdem.simulation.run_simulation`` (the
+Particle-steps per second (N x steps / wall seconds) of ``pdem.engine.simulation.run_simulation`` (the
 driver the CLI uses, without file output: diagnostics and the energy check every
 ``output.diagnostics_every`` = 100 steps, as in a normal run) on a SETTLED bed:
 
@@ -28,7 +28,7 @@ scene parser's explicit ``positions`` block (``build_particles`` refuses overlap
 particles and particles touching walls). The benchmark therefore builds the scene from a parsed
 template with ``dataclasses.replace`` (an explicit ParticleBlock with the cached positions, for
 the record) and hands the cached arrays to ``Simulation`` by substituting
-``pdem.simulation.build_particles`` for the duration of the constructor only.
+``pdem.engine.simulation.build_particles`` for the duration of the constructor only.
 
 Usage
 -----
@@ -223,7 +223,7 @@ def settled_simulation(n: int, dt: float, comm, keep_velocities: bool = False,
     ``layout = "sorted"``: particles renumbered in spatial cell order (as pdem orders rows after
     a rebuild); ``"id"``: the cached order (pour ids, spatially random)."""
     import numpy as np
-    import pdem.simulation as simmod
+    import pdem.engine.simulation as simmod
     from pdem.scene import ParticleBlock, parse_scene
 
     data = np.load(bed_path(n))
@@ -266,7 +266,7 @@ def worker_settle(args) -> int:
     import numpy as np
     from decomposition import world_comm
     from pdem.scene import parse_scene
-    from pdem.simulation import InstabilityError, Simulation
+    from pdem.engine.simulation import InstabilityError, Simulation
 
     comm = world_comm()
     root = comm.rank == 0
@@ -322,7 +322,7 @@ def worker_settle(args) -> int:
 def worker_time(args) -> int:
     import numpy as np
     from decomposition import world_comm
-    from pdem.simulation import InstabilityError, run_simulation
+    from pdem.engine.simulation import InstabilityError, run_simulation
 
     comm = world_comm()
     root = comm.rank == 0
@@ -381,7 +381,7 @@ def worker_probe(args) -> int:
     """Stability probe: run the settled bed for --probe seconds of simulated time; record the
     largest particle kinetic energy every 0.005 s (energy monitor and overlap check active)."""
     from decomposition import world_comm
-    from pdem.simulation import InstabilityError, run_simulation
+    from pdem.engine.simulation import InstabilityError, run_simulation
 
     comm = world_comm()
     sim = settled_simulation(args.size, args.dt, comm, layout=args.layout)
@@ -600,8 +600,8 @@ def model_constants() -> dict:
     """Per-pair constants of the bench model, from pdem's own mixing rules and damping ratio:
     E*, G* (after the stiffness reduction), R*, M* for alumina-alumina ("pp") and alumina-glass
     walls ("pw"), and zeta (pdem's 'restitution' damping ratio for e = 0.9, Hertz)."""
-    from pdem.contact.damping import damping_ratio, linear_damping_ratio
-    from pdem.materials import effective_shear_modulus, effective_youngs_modulus, sphere_mass
+    from pdem.core.damping import damping_ratio, linear_damping_ratio
+    from pdem.core.materials import effective_shear_modulus, effective_youngs_modulus, sphere_mass
     f = STIFFNESS_REDUCTION
     a, g = ALUMINA, GLASS
     m = sphere_mass(a["density"], RADIUS)
@@ -1125,7 +1125,7 @@ sys.path.insert(0, {scripts!r})
 from bench import scene_text
 from decomposition import world_comm
 from pdem.scene import parse_scene
-from pdem.simulation import Simulation, run_simulation
+from pdem.engine.simulation import Simulation, run_simulation
 scene = parse_scene(scene_text(200, 5e-6, 0.04, 0.03))
 sim = Simulation(scene, world_comm(), dt=5e-6)
 run_simulation(sim, 2, None, log=lambda *a, **k: None, write_frames=False)
@@ -1147,7 +1147,7 @@ def compile_times(repeats: int = 2) -> dict:
         return time.perf_counter() - t
 
     try:
-        imports = [timed("import numpy, numba, mpi4py, decomposition, pdem.simulation", env)
+        imports = [timed("import numpy, numba, mpi4py, decomposition, pdem.engine.simulation", env)
                    for _ in range(repeats)]
         cold = timed(code, env)
         warm = [timed(code, env) for _ in range(repeats)]

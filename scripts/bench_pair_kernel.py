@@ -3,7 +3,7 @@
 
 Loads a cached settled bed of scripts/bench.py (``bench-cache/bed_<N>.npz``; pour it first with
 ``python scripts/bench.py --sizes N --settle-only``), runs 300 steps, then times four versions
-of ``pdem.contact.kernel.pair_forces`` on the same state, interleaved, median of 5 rounds:
+of ``pdem.core.contact.pair_forces`` on the same state, interleaved, median of 5 rounds:
 
 * full: the kernel as it is;
 * scan: only the first pass (which listed pairs touch);
@@ -27,7 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench  # noqa: E402
 from decomposition import world_comm  # noqa: E402
 
-import pdem.contact.kernel as kernel  # noqa: E402
+import pdem.core.contact as kernel  # noqa: E402
 
 WRITE_BACK = "        for k in range(m):\n            q = touching[first + k]"
 END = "    return contacts, max_ratio"

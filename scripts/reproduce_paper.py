@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import sys
 
-from pdem.cli import main
+from pdem.app.cli import main
 
 if __name__ == "__main__":
     sys.exit(main(["study", "paper", *sys.argv[1:]]))

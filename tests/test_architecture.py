@@ -31,7 +31,7 @@ def test_decomposition_never_imports_pdem():
 
 
 def test_serial_run_does_not_load_mpi4py(tmp_path):
-    code = ("import sys; from pdem.cli import main; rc = main(['run', 'two-spheres', '--steps', '3', "
+    code = ("import sys; from pdem.app.cli import main; rc = main(['run', 'two-spheres', '--steps', '3', "
             "'--no-frames', '--out', 'o']); print('mpi4py' in sys.modules); sys.exit(rc)")
     env = {k: v for k, v in os.environ.items() if not k.startswith(("PMI_", "OMPI_", "PMIX_", "MPI_"))}
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path,

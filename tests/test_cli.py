@@ -319,7 +319,7 @@ def test_output_folder_cannot_create_serial(tmp_path):
 # ------------------------------------------------------------------------------------------
 
 def test_run_help_documents_every_exit_status(tmp_path):
-    from pdem import cli
+    from pdem.app import cli
     out = pdem("run", "--help", cwd=tmp_path)
     assert out.returncode == 0
     text = " ".join(out.stdout.split())
@@ -336,7 +336,7 @@ def test_run_help_documents_every_exit_status(tmp_path):
 def test_ctrl_c_before_the_step_loop_exits_130(monkeypatch, capsys):
     """Ctrl-C while the scene is read (no checkpoint yet) still ends with 128 + SIGINT."""
     import pdem.scene
-    from pdem import cli
+    from pdem.app import cli
 
     def interrupted(*a, **k):
         raise KeyboardInterrupt

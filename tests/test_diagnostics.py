@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from pdem.scene import load_scene, parse_scene, embedded_scene_text
-from pdem.simulation import Simulation
+from pdem.engine.simulation import Simulation
 
 
 def test_a_lost_particle_is_an_error_naming_its_id():

@@ -5,7 +5,7 @@ monitor that must stop a run instead of letting it write garbage.
 "Garbage" here means: a damped binary impact whose restitution is more than 20 % (relative) off
 the requested one, or that leaves more kinetic energy than it started with (a passive contact
 cannot create energy). For every setting pdem must either refuse the step when the simulation
-is built (pdem.impactcheck.TimeStepError: every contact pair's impact measured at that step,
+is built (pdem.engine.startcheck.TimeStepError: every contact pair's impact measured at that step,
 limits [stability] max_restitution_error = 10 % and max_energy_gain = 0.1 %; it names the pair
 and a step that passes) or be accurate by that measure. With the check overridden
 (``force=True`` / ``--force``) the stability monitor must still stop what blows up. Run with
@@ -22,12 +22,12 @@ import sys
 import numpy as np
 import pytest
 
-from pdem import impactcheck as ic
-from pdem import sweep as sw
-from pdem.contact.damping import damping_ratio_for_restitution, restitution_of_damping
-from pdem.impactcheck import TimeStepError
+from pdem.engine import startcheck as ic
+from pdem.app import sweep as sw
+from pdem.core.damping import damping_ratio_for_restitution, restitution_of_damping
+from pdem.engine.startcheck import TimeStepError
 from pdem.scene import SceneError, embedded_scene_text, load_scene, parse_scene
-from pdem.simulation import InstabilityError, Simulation, run_simulation
+from pdem.engine.simulation import InstabilityError, Simulation, run_simulation
 
 GARBAGE_RESTITUTION = 0.20      # relative restitution error that counts as garbage
 CHECK_LIMIT = 0.10              # [stability] max_restitution_error, default
@@ -500,7 +500,7 @@ def _setup_with_modulus(E, speed=1.0):
     s = dict(SETUP, material=mat, wall_material=wall, speed=speed)
 
     def t_r(reduction):
-        from pdem.timestep import rayleigh_time
+        from pdem.core.timestep import rayleigh_time
         return rayleigh_time(s["radius"], mat.shear_modulus / reduction, mat.density,
                              mat.poisson_ratio)
     s["t_r"] = t_r

@@ -1,4 +1,4 @@
-"""Initial particle placement (pdem.generate): determinism, no overlaps, regions, lattice,
+"""Initial particle placement (pdem.engine.generate): determinism, no overlaps, regions, lattice,
 clear errors for dense blocks, overlapping particles and particles in walls."""
 from __future__ import annotations
 
@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import pdem.generate as gen
-from pdem.generate import LATTICE_SPACING, build_particles, lattice_shape
+import pdem.engine.generate as gen
+from pdem.engine.generate import LATTICE_SPACING, build_particles, lattice_shape
 from pdem.scene import SceneError, load_scene, parse_scene
 
 HEADER = """
@@ -315,7 +315,7 @@ def test_pure_python_matches_jit(tmp_path):
     code = textwrap.dedent("""
         import sys, numpy as np
         from pdem.scene import load_scene
-        from pdem.generate import build_particles
+        from pdem.engine.generate import build_particles
         s = load_scene("sandpile")
         np.save(sys.argv[1], build_particles(s)["position"])
     """)

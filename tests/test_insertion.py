@@ -1,4 +1,4 @@
-"""Pour insertion ([[inlets]], pdem.insertion): rate, no overlaps, determinism over ranks,
+"""Pour insertion ([[inlets]], pdem.engine.insertion): rate, no overlaps, determinism over ranks,
 honest reporting when the region is too small, checkpoint state, scene errors."""
 import math
 import subprocess
@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pdem.insertion import default_interval, region_capacity
+from pdem.engine.insertion import default_interval, region_capacity
 from pdem.scene import SceneError, load_scene, parse_scene
-from pdem.simulation import Simulation, checkpoint_state
-from pdem.timestep import choose_time_step, compute_limits, particle_kinds
+from pdem.engine.simulation import Simulation, checkpoint_state
+from pdem.core.timestep import choose_time_step, compute_limits, particle_kinds
 
 HERE = Path(__file__).parent
 SCRIPT = HERE / "mpi_scripts" / "pour_state.py"

@@ -237,8 +237,8 @@ def test_frames_ordered_by_integer_step_across_the_million(tmp_path):
     """From step 10**6 on the group names have 7 digits and sort before the 6-digit ones as text;
     every reader of frames must still take them in step order (the full sandpile ends at exactly
     10**6 steps)."""
-    from pdem.study import _frame_index
-    from pdem.sweep import _last_frame
+    from pdem.app.study import _frame_index
+    from pdem.app.sweep import _last_frame
 
     steps = [999990, 999999, 1000000, 1000010]
     w = XdmfParticleWriter(tmp_path)

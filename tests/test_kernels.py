@@ -12,13 +12,13 @@ import math
 import numpy as np
 import pytest
 
-from pdem.contact.kernel import (BLOCK, N_PARAMS, NORMAL_HERTZ, NORMAL_LINEAR, P_E_EFF, P_G_EFF,
+from pdem.core.contact import (BLOCK, N_PARAMS, NORMAL_HERTZ, NORMAL_LINEAR, P_E_EFF, P_G_EFF,
                                  P_K_LIN, P_KT_KN_ROOT, P_MU, P_ZETA_N, P_ZETA_T, ROLLING_NONE,
                                  TANGENTIAL_MINDLIN, TANGENTIAL_NONE, contact_force, pair_forces)
-from pdem.forces import wall_forces
-from pdem.integrate import kick_drift
-from pdem.neighbor import build_adjacency, build_pair_list
-from pdem.walls import G_COLUMNS, G_KIND, G_MATERIAL, G_NORMAL, G_POINT, WALL_PLANE, \
+from pdem.core.forces import wall_forces
+from pdem.core.integrate import kick_drift
+from pdem.core.neighbor import build_adjacency, build_pair_list
+from pdem.core.walls import G_COLUMNS, G_KIND, G_MATERIAL, G_NORMAL, G_POINT, WALL_PLANE, \
     build_wall_list, wall_separation
 
 R = 1e-3
@@ -311,7 +311,7 @@ def test_block_loops_compile_to_simd(name, rows):
 
     import numba
 
-    from pdem.contact import kernel
+    from pdem.core import kernel
 
     fn = numba.njit(error_model="numpy")(getattr(kernel, name).py_func)
     b = np.ones(getattr(kernel, rows) * BLOCK)
@@ -331,8 +331,8 @@ def test_block_kernels_are_compiled_once_per_run(tmp_path):
     import sys
 
     code = ("from pdem.scene import load_scene\n"
-            "from pdem.simulation import Simulation\n"
-            "import pdem.contact.kernel as k\n"
+            "from pdem.engine.simulation import Simulation\n"
+            "import pdem.core.contact as k\n"
             "sim = Simulation(load_scene('sphere-on-plane'))\n"
             "for _ in range(3): sim.advance()\n"
             "print(len(k._contact_block.signatures), len(k.given_normal_block.signatures))\n")

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from pdem.scene import SceneError, parse_scene
-from pdem.simulation import InstabilityError, Simulation, run_simulation
+from pdem.engine.simulation import InstabilityError, Simulation, run_simulation
 
 R = 0.003          # m, sphere radius of every scene here
 G = 9.81           # m/s^2

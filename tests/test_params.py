@@ -24,8 +24,8 @@ import sys
 
 import pytest
 
-from pdem.generate import build_particles
-from pdem.params import calibration_table
+from pdem.engine.generate import build_particles
+from pdem.analysis.params import calibration_table
 from pdem.scene import load_scene
 
 R = 0.003

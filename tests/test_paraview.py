@@ -257,7 +257,7 @@ def sandpile_run(tmp_path_factory):
     if why:
         pytest.skip(why)
     tmp = tmp_path_factory.mktemp("pv_sandpile")
-    text = (Path(pdem.__file__).parent / "scenes" / "sandpile.toml").read_text()
+    text = (Path(pdem.__file__).parent / "scene" / "embedded" / "sandpile.toml").read_text()
     dt = float(re.search(r"^dt = ([0-9.e+-]+)", text, flags=re.M).group(1))
     text, n_sub = re.subn(r"^interval = .*$",
                           f'interval = {SANDPILE_FRAME_EVERY * dt!r}\nformats = ["xdmf", "vtu"]',

@@ -23,11 +23,11 @@ import math
 import numpy as np
 import pytest
 
-from pdem.contact.damping import (damping_ratio, damping_ratio_for_restitution,
+from pdem.core.damping import (damping_ratio, damping_ratio_for_restitution,
                                   linear_damping_ratio, restitution_of_damping)
-from pdem.neighbor import brute_force_pairs, build_pair_list
+from pdem.core.neighbor import brute_force_pairs, build_pair_list
 from pdem.scene import parse_scene
-from pdem.simulation import Simulation
+from pdem.engine.simulation import Simulation
 
 # ------------------------------------------------------------------------------------------
 # materials and closed forms
@@ -355,7 +355,7 @@ def test_restitution_within_half_percent_from_the_stated_resolution(geometry, st
             assert got == pytest.approx(e, rel=5e-3), (e, phase, got)
 
 
-# At the sandpile's own step (pdem/scenes/sandpile.toml: dt = 5e-6 s, E / 10): 4.5 steps per
+# At the sandpile's own step (pdem/scene/embedded/sandpile.toml: dt = 5e-6 s, E / 10): 4.5 steps per
 # elastic contact for a 3 m/s particle-particle impact, 8.1 against the glass wall (the wall's
 # M* = m and its softer glass lengthen the contact). Worst relative error over the four start
 # phases at 3 m/s, measured (%), and the bound asserted:
@@ -373,7 +373,7 @@ def test_restitution_at_the_sandpile_time_step(geometry, e):
     """Binary alumina impacts (on glass for the wall) with the sandpile scene's materials,
     stiffness reduction and dt, at its max_impact_speed: the accuracy the README states for
     the default step (steps per contact from Johnson's elastic duration)."""
-    from pdem.materials import scaled_materials
+    from pdem.core.materials import scaled_materials
     from pdem.scene import load_scene
     sand = load_scene("sandpile")
     dt = sand.simulation.dt

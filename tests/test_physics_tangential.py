@@ -19,10 +19,10 @@ import math
 import numpy as np
 import pytest
 
-from pdem.contact.kernel import (N_PARAMS, NORMAL_HERTZ, P_E_EFF, P_G_EFF, P_KT_KN_ROOT, P_MU,
+from pdem.core.contact import (N_PARAMS, NORMAL_HERTZ, P_E_EFF, P_G_EFF, P_KT_KN_ROOT, P_MU,
                                  P_ZETA_N, P_ZETA_T, TANGENTIAL_MINDLIN, contact_force)
 from pdem.scene import parse_scene
-from pdem.simulation import Simulation
+from pdem.engine.simulation import Simulation
 
 R = 0.003
 RHO = 4000.0
@@ -404,7 +404,7 @@ def test_mdr_reference_reproduces_the_gross_sliding_limit():
 
 
 # theta [deg]: pdem's measured rebound spin over the theory's, minus 1 (both tangential spring
-# conventions; see pdem.contact.kernel's docstring). In gross sliding they coincide.
+# conventions; see pdem.core.contact's docstring). In gross sliding they coincide.
 KHARAZ_ANGLES = (2.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 40.0, 60.0, 80.0)
 
 

@@ -1,4 +1,4 @@
-"""Angle of repose (pdem.pile): synthetic piles of known angle, in a lattice or random packing
+"""Angle of repose (pdem.analysis.pile): synthetic piles of known angle, in a lattice or random packing
 under a known free surface, with noise, two-sided and against a wall; flat beds; errors."""
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from pdem.pile import angle_of_repose, free_surface, write_pile_json
+from pdem.analysis.pile import angle_of_repose, free_surface, write_pile_json
 
 R = 0.003          # sphere radius [m] (the sandpile's 6 mm spheres)
 D = 2 * R

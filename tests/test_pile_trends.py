@@ -18,7 +18,7 @@ friction as the grains. The number of spheres is 100 per diameter of thickness (
 4 d box used by every configuration). Rolling resistance: EPSD model (Ai et al. 2011),
 ``rolling_friction`` dimensionless.
 
-The angle is measured with ``pdem.pile.angle_of_repose`` with a column width of one diameter:
+The angle is measured with ``pdem.analysis.pile.angle_of_repose`` with a column width of one diameter:
 these piles are only 6-8 diameters high, and the default two-diameter columns leave a flank
 with two or three points (one flank then goes missing or wrong).
 
@@ -36,9 +36,9 @@ from functools import lru_cache
 import numpy as np
 import pytest
 
-from pdem.pile import angle_of_repose
+from pdem.analysis.pile import angle_of_repose
 from pdem.scene import parse_scene
-from pdem.simulation import Simulation
+from pdem.engine.simulation import Simulation
 
 R = 0.0025
 D = 2 * R

@@ -21,12 +21,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pdem.contact.kernel import (BETA_ROLL, N_PARAMS, NORMAL_HERTZ, P_E_EFF, P_G_EFF,
+from pdem.core.contact import (BETA_ROLL, N_PARAMS, NORMAL_HERTZ, P_E_EFF, P_G_EFF,
                                  P_KT_KN_ROOT, P_MU, P_MU_ROLL, ROLLING_CONSTANT_TORQUE,
                                  TANGENTIAL_MINDLIN, pair_forces)
-from pdem.contact.model import ContactModel
+from pdem.model.contact import ContactModel
 from pdem.scene import parse_scene
-from pdem.simulation import Simulation
+from pdem.engine.simulation import Simulation
 
 R = 0.003
 RHO = 2500.0

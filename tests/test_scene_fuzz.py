@@ -1,5 +1,5 @@
 """Mutated scenes through the user's path: ``python -m pdem run SCENE --steps 1`` (in-process
-``pdem.cli.main``: scene loading, Simulation construction, time-step checks, the start-up impact
+``pdem.app.cli.main``: scene loading, Simulation construction, time-step checks, the start-up impact
 check, one step) must end with exit 0, 2 (bad input, a message naming the key) or 3 (unstable),
 never with a traceback or an internal error (exit 1).
 
@@ -17,7 +17,7 @@ import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
-from pdem import cli
+from pdem.app import cli
 from pdem.scene import embedded_scene_text
 
 BASE = embedded_scene_text("sandpile").splitlines()

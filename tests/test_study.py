@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pdem.study import StudyCase, pile_geometry, run_study
+from pdem.app.study import StudyCase, pile_geometry, run_study
 
 ROOT = Path(__file__).resolve().parents[1]
 DENSE_BOX = ROOT / "tests" / "scenes" / "dense_box.toml"
@@ -164,8 +164,8 @@ def test_first_landing_time_matches_the_first_floor_contact():
     """The report's "first spheres land at t" (free fall, h = v0 t + g t^2 / 2) against the step
     at which the embedded pour scene's first wall contact appears in the simulation."""
     from pdem.scene import load_scene
-    from pdem.simulation import Simulation
-    from pdem.study import first_landing_time
+    from pdem.engine.simulation import Simulation
+    from pdem.app.study import first_landing_time
 
     scene = load_scene("pour")
     predicted = first_landing_time(scene)

@@ -1,4 +1,4 @@
-"""``python -m pdem sweep`` (pdem.sweep): option parsing, micro-benchmarks, outputs, MPI path."""
+"""``python -m pdem sweep`` (pdem.app.sweep): option parsing, micro-benchmarks, outputs, MPI path."""
 from __future__ import annotations
 
 import csv
@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from pdem import sweep as sw
+from pdem.app import sweep as sw
 from pdem.scene import load_scene, parse_scene
 
 SMALL_SCENE = """# eight alumina spheres dropped into a glass box
@@ -288,7 +288,7 @@ def test_sweep_command_outputs(tmp_path):
     # every scene run is stable, even at 2 t_R. The impacts at max_impact_speed (1 m/s) are
     # not stopped either, but 2 t_R resolves them with 2-3 steps and the restitution is off
     # by more than the 1 % tolerance.
-    from pdem.generate import build_particles
+    from pdem.engine.generate import build_particles
     p = build_particles(parse_scene(SMALL_SCENE))
     h = float((p["position"][:, 2] - p["radius"]).min())
     assert h > 0 and math.sqrt(2 * h / 9.81) > 0.002

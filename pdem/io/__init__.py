@@ -5,16 +5,16 @@ All writers take plain numpy arrays; nothing here imports MPI. Rank-0 (or a
 gather step in the simulation) is expected to call them.
 """
 
-from .checkpoint import (
+from pdem.io.checkpoint import (
     LAYOUT_VERSION,
     Checkpoint,
     CheckpointError,
     read_checkpoint,
     write_checkpoint,
 )
-from .csvlog import DiagnosticsLog, format_value, read_diagnostics
-from .plot import plot_kinetic_energy
-from .vtu import (
+from pdem.io.csvlog import DiagnosticsLog, format_value, read_diagnostics
+from pdem.io.plot import plot_kinetic_energy
+from pdem.io.vtu import (
     VtuParticleWriter,
     clip_plane_to_box,
     polygon_area,
@@ -22,7 +22,7 @@ from .vtu import (
     rectangle_vertices,
     write_walls_vtu,
 )
-from .xdmf import EMPTY_FRAME_TREATMENT, XdmfParticleWriter, list_frames, xdmf_number_type
+from pdem.io.xdmf import EMPTY_FRAME_TREATMENT, XdmfParticleWriter, list_frames, xdmf_number_type
 
 __all__ = [
     "XdmfParticleWriter",

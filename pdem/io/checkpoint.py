@@ -24,7 +24,7 @@ Layout of ``checkpoint.h5`` (layout version :data:`LAYOUT_VERSION`)::
                             takes them up)
     /random                 empty group: the only random numbers drawn during a run are those
                             of particle insertion, whose generator states are in /insertion
-    /insertion              state: JSON of ``pdem.insertion.Inserter.state()`` (progress and
+    /insertion              state: JSON of ``pdem.engine.insertion.Inserter.state()`` (progress and
                             random-generator state of every inlet); empty group without inlets
     /scene                  toml: the scene file text as given; resolved: the parsed scene as
                             JSON; attrs name, source, text_sha256, physics_sha256
@@ -37,7 +37,7 @@ one, never a half-written file.
 
 Nothing here imports MPI: :func:`write_checkpoint` takes the global state gathered on rank 0
 and :func:`read_checkpoint` returns it as plain numpy arrays (what
-``pdem.simulation.Simulation(restart=...)`` takes).
+``pdem.engine.simulation.Simulation(restart=...)`` takes).
 """
 from __future__ import annotations
 

@@ -18,7 +18,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from ._common import atomic_write_text
+from pdem.io._common import atomic_write_text
 
 __all__ = ["DiagnosticsLog", "read_diagnostics", "format_value"]
 

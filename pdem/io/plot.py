@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .csvlog import read_diagnostics
+from pdem.io.csvlog import read_diagnostics
 
 __all__ = ["plot_kinetic_energy"]
 

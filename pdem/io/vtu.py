@@ -25,7 +25,7 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from ._common import atomic_write_text, check_fields
+from pdem.io._common import atomic_write_text, check_fields
 
 __all__ = [
     "VtuParticleWriter",

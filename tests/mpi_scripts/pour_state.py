@@ -9,7 +9,7 @@ import numpy as np
 
 from decomposition import world_comm
 from pdem.scene import load_scene
-from pdem.simulation import Simulation
+from pdem.engine.simulation import Simulation
 
 
 def main():

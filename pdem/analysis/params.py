@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import math
 
-from .contact import damping as damping_models
-from .contact.model import ContactModel
-from .materials import (effective_mass, effective_radius, hertz_normal_stiffness,
+from pdem.core import damping as damping_models
+from pdem.model.contact import ContactModel
+from pdem.core.materials import (effective_mass, effective_radius, hertz_normal_stiffness,
                         interaction_lookup, mindlin_tangential_stiffness, pair_moduli,
                         scaled_materials, sphere_mass)
-from .timestep import choose_time_step, particle_kinds
+from pdem.core.timestep import choose_time_step, particle_kinds
 
 
 def calibration_table(scene, particles, reference_overlap_ratio=1e-3, override_dt=None) -> dict:

@@ -27,7 +27,7 @@ and writes a report folder ``DIR``:
   fitted flanks drawn): side views (x-z) with every sphere drawn to scale, coloured by speed;
 * ``study.json`` (every number) and ``study.csv`` (one row per case);
 * ``<case>/``: the run folder (diagnostics.csv, particles.h5/.xmf, ...), ``run.log`` (the
-  run's output) and ``pile-<compartment>.json`` (:mod:`pdem.pile` measurement).
+  run's output) and ``pile-<compartment>.json`` (:mod:`pdem.analysis.pile` measurement).
 
 A case stopped as numerically unstable (exit 3) is a finding, not a failure: it is reported
 with the time and the reason. Exit status: 0 when the report was written and no case failed
@@ -56,8 +56,8 @@ from typing import Optional
 
 import numpy as np
 
-from . import __version__
-from .pile import angle_of_repose, write_pile_json
+from pdem import __version__
+from pdem.analysis.pile import angle_of_repose, write_pile_json
 
 __all__ = ["StudyCase", "paper_cases", "run_study", "add_arguments", "main"]
 
@@ -114,7 +114,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args, out, comm_factory) -> int:
     """``python -m pdem study paper``; ``comm_factory`` is not used: the cases run as
     subprocesses (``--ranks``), so the study itself must not be started under mpiexec."""
-    from .cli import UsageError
+    from pdem.app.cli import UsageError
 
     if _mpi_world_size() > 1:
         raise UsageError("run `pdem study` without mpiexec; --ranks N runs each case on N ranks")
@@ -200,8 +200,8 @@ def run_case(case: StudyCase, out_dir: Path, duration: Optional[float], ranks: i
 def summarize_case(case: StudyCase, run_dir: Path, log_text: str, rc: int, elapsed: float,
                    duration: Optional[float]) -> dict:
     """The numbers of one finished (or stopped) run, from its output folder and its log."""
-    from .io import read_diagnostics
-    from .scene import load_scene
+    from pdem.io import read_diagnostics
+    from pdem.scene import load_scene
 
     run_dir = Path(run_dir)
     res = {"key": case.key, "label": case.label, "scene": case.scene, "paper": case.paper,
@@ -294,7 +294,7 @@ def _open_h5(path: Path):
 
 def _frame_index(h5_path: Path) -> list:
     """``[(group, time, n)]`` of the frames in ``particles.h5``, in step order (empty if none)."""
-    from .io import list_frames
+    from pdem.io import list_frames
     if not Path(h5_path).exists():
         return []
     with _open_h5(h5_path) as h5:
@@ -547,8 +547,8 @@ def run_study(out_dir: Path, duration: Optional[float] = None, ranks: int = 1, c
 
     Returns the study record (also written to ``study.json``); ``ok`` is False when a case
     failed for a reason other than numerical instability or the report could not be written."""
-    from .io import plot_kinetic_energy
-    from .scene import load_scene
+    from pdem.io import plot_kinetic_energy
+    from pdem.scene import load_scene
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -887,7 +887,7 @@ def write_report(record: dict, results: list) -> str:
         L.append(f"### {label}\n\n![{label}]({s['file']})\n")
 
     L.append("## Angle of repose\n")
-    L.append("Measured on the last frame of every case with `pdem.pile.angle_of_repose` in each "
+    L.append("Measured on the last frame of every case with `pdem.analysis.pile.angle_of_repose` in each "
              "compartment of the box (split by the baffle): free surface = highest particle top in "
              "columns of 2 particle diameters along x; peak = highest 3-column mean; each flank "
              "fitted by least squares between 15 % and 85 % of its toe-to-peak height (crest and toe "

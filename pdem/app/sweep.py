@@ -17,9 +17,9 @@ micro-benchmarks, at the scene's particle material, radius, interactions, contac
       from the normal, and its absolute difference to the finest setting of the sweep;
 the scene itself (optionally shortened by ``--duration``): wall time of the stepping loop,
 particle-steps/s, final maximum kinetic energy, maximum overlap ratio, angle of repose (through
-``pdem.pile.angle_of_repose`` when that module is present), and whether it stayed stable (pdem's
+``pdem.analysis.pile.angle_of_repose`` when that module is present), and whether it stayed stable (pdem's
 stability monitor raised ``InstabilityError``: stable = False with the reason). A setting that
-pdem's start-up check of the time step refuses (pdem.impactcheck: the max_dt_ratio ceiling or
+pdem's start-up check of the time step refuses (pdem.engine.startcheck: the max_dt_ratio ceiling or
 an impact of some contact pair of the scene off by more than max_restitution_error, or creating
 energy) is recorded as refused = True with the refusal as its reason, and its scene part is not
 run; its micro-benchmark columns still show what the step does to an impact.
@@ -308,8 +308,8 @@ def run_impact(text: str, kind: str, max_steps: int = 200000) -> dict:
     Returns dict(restitution, overlap (max ratio), steps (in contact), energy_ratio,
     tangential (contact-point restitution, pw only), stable, reason). The pdem stability
     monitor (NaN, overlap limit, energy growth) is active: InstabilityError -> stable False."""
-    from .scene import parse_scene
-    from .simulation import InstabilityError, Simulation
+    from pdem.scene import parse_scene
+    from pdem.engine.simulation import InstabilityError, Simulation
 
     scene = parse_scene(text, source=f"<sweep {kind} impact>", name=f"impact-{kind}")
     # this impact is itself the measurement of what the step does: no start-up check on it
@@ -443,8 +443,8 @@ def micro_benchmarks(setup: dict, reduction: float, dt: float) -> dict:
 
 def rayleigh_time(scene, reduction: float) -> float:
     """t_Rayleigh [s] of the scene's particles with E and G divided by ``reduction``."""
-    from .materials import material_index
-    from .timestep import compute_limits
+    from pdem.core.materials import material_index
+    from pdem.core.timestep import compute_limits
     scaled = dataclasses.replace(scene, contact=dataclasses.replace(
         scene.contact, stiffness_reduction=float(reduction)))
     index = material_index(scene)
@@ -464,11 +464,11 @@ def _up_and_long_axes(scene) -> tuple:
 
 
 def _pile_function():
-    """``pdem.pile.angle_of_repose`` or (None, why)."""
+    """``pdem.analysis.pile.angle_of_repose`` or (None, why)."""
     try:
-        from .pile import angle_of_repose  # noqa: PLC0415 - written by another engineer
+        from pdem.analysis.pile import angle_of_repose  # noqa: PLC0415 - written by another engineer
     except ImportError as exc:
-        return None, f"pdem.pile not available ({exc})"
+        return None, f"pdem.analysis.pile not available ({exc})"
     return angle_of_repose, ""
 
 
@@ -486,7 +486,7 @@ def measure_angle(scene, positions, radii) -> tuple:
             result = result.get("angle", result.get("angle_deg", math.nan))
         elif isinstance(result, (tuple, list)):
             result = result[0]
-        elif hasattr(result, "mean_angle_deg"):  # pdem.pile.PileMeasurement
+        elif hasattr(result, "mean_angle_deg"):  # pdem.analysis.pile.PileMeasurement
             for name in ("mean_angle_deg", "left_angle_deg", "right_angle_deg"):
                 value = getattr(result, name, None)
                 if value is not None:
@@ -528,11 +528,11 @@ def scaled_scene(scene, reduction: float, dt: float):
 
 def start_up_refusal(scene, reduction: float, dt: float) -> str:
     """'' when pdem accepts dt for the scene at this reduction, else the refusal of its start-up
-    check of the time step (pdem.impactcheck.check_time_step, which every Simulation runs)."""
-    from .contact.model import ContactModel
-    from .generate import build_particles
-    from .impactcheck import TimeStepError, check_time_step
-    from .timestep import choose_time_step
+    check of the time step (pdem.engine.startcheck.check_time_step, which every Simulation runs)."""
+    from pdem.model.contact import ContactModel
+    from pdem.engine.generate import build_particles
+    from pdem.engine.startcheck import TimeStepError, check_time_step
+    from pdem.core.timestep import choose_time_step
     scaled = scaled_scene(scene, reduction, dt)
     ts = choose_time_step(scaled, build_particles(scaled), float(dt),
                           ContactModel.from_scene(scaled).linear_stiffness)
@@ -555,8 +555,8 @@ def _not_run(note: str) -> dict:
 
 def run_scene_inprocess(scene, reduction: float, dt: float, n_steps: int, out_dir: Path,
                         log=None) -> dict:
-    from .impactcheck import TimeStepError
-    from .simulation import InstabilityError, Simulation, run_simulation
+    from pdem.engine.startcheck import TimeStepError
+    from pdem.engine.simulation import InstabilityError, Simulation, run_simulation
     scaled = scaled_scene(scene, reduction, dt)
     try:
         sim = Simulation(scaled, dt=float(dt))
@@ -636,7 +636,7 @@ def scene_text_with_reduction(source: str, reduction: float) -> str:
         import tomllib
     except ModuleNotFoundError:  # pragma: no cover
         import tomli as tomllib  # type: ignore[no-redef]
-    from .scene import embedded_scene_text
+    from pdem.scene import embedded_scene_text
     path = Path(source)
     text = path.read_text(encoding="utf-8") if path.is_file() else embedded_scene_text(source)
     doc = tomllib.loads(text)
@@ -659,7 +659,7 @@ def _last_frame(out_dir: Path):
     """``(position, radius)`` of the frame with the highest step in ``out_dir/particles.h5``."""
     import h5py
 
-    from .io import list_frames
+    from pdem.io import list_frames
     path = out_dir / "particles.h5"
     if not path.is_file():
         return None
@@ -1019,7 +1019,7 @@ def write_markdown(rows: list, path: Path, *, scene, command: str, tol: dict, sh
               "- impacts_stable = no: pdem's stability monitor stops the impact benchmark at that "
               "step; its columns then hold what the step produces with the monitor relaxed. "
               "stable = no: the monitor stopped the scene run (reason column).",
-              "- refused: pdem's start-up check of the time step (pdem.impactcheck: every "
+              "- refused: pdem's start-up check of the time step (pdem.engine.startcheck: every "
               "contact pair's impact at max_impact_speed, and the max_dt_ratio ceiling) refuses "
               "the step, so the scene part is not run; the micro-benchmark columns still show "
               "what the step does."]
@@ -1035,7 +1035,7 @@ def write_markdown(rows: list, path: Path, *, scene, command: str, tol: dict, sh
 
 def sweep(scene_source: str, reductions, steps, *, duration=None, ranks=1, tol=None,
           out_dir: Path, run_scene=True, log=print) -> list:
-    from .scene import load_scene
+    from pdem.scene import load_scene
     scene = load_scene(scene_source)
     tol = parse_tolerance(DEFAULT_TOLERANCE) if tol is None else tol
     setup = benchmark_setup(scene)
@@ -1092,7 +1092,7 @@ def sweep(scene_source: str, reductions, steps, *, duration=None, ranks=1, tol=N
 
 
 def main(args, out, comm_factory) -> int:
-    from .cli import UsageError
+    from pdem.app.cli import UsageError
     try:
         reductions = parse_list(args.reduction, "reduction", 1.0)
         steps = parse_steps(args.dt_fraction)

@@ -37,7 +37,7 @@ Checks (all raise ``SceneError``, naming the scene file): no two initial particl
 placed before them), no particle overlaps a wall (plane: signed distance from the plane,
 along its normal, < radius; rectangle: distance to the closest point of the plate < radius),
 and no generated block's region crosses or lies behind a plane wall
-(``pdem.walls.check_regions_in_front``; planes are one-sided).
+(``pdem.core.walls.check_regions_in_front``; planes are one-sided).
 """
 from __future__ import annotations
 
@@ -47,7 +47,7 @@ import numpy as np
 from numba import njit
 
 from pdem.scene import ParticleBlock, Scene, SceneError
-from pdem.walls import check_regions_in_front, describe_wall
+from pdem.core.walls import check_regions_in_front, describe_wall
 
 MAX_TRIES = 10_000             # consecutive rejected candidates before a random block gives up
 RSA_JAMMING_FRACTION = 0.38    # random sequential addition of spheres jams at ~0.384

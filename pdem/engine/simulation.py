@@ -1,6 +1,6 @@
 """Simulation: owns the order of one time step and the state of the particles on this rank.
 
-One step (velocity Verlet, pdem.integrate):
+One step (velocity Verlet, pdem.core.integrate):
 1. half kick + drift of the owned rows (also yields the largest displacement since the last
    neighbour-list build);
 2. one small reduction: rebuild needed? (max displacement > skin/2), worst overlap, NaN seen,
@@ -28,16 +28,16 @@ import numpy as np
 
 from decomposition import SelfComm, SlabDecomposition, SlabLayout, uniform_cuts
 
-from .contact.kernel import pair_forces
-from .contact.model import ContactModel
-from .forces import accumulate_forces, wall_forces
-from .generate import build_particles
-from .integrate import gravity_potential, kick, kick_drift, kinetic_energy_stats
-from .materials import material_index
-from .neighbor import (build_adjacency, build_pair_list, count_history_per_particle,
+from pdem.core.contact import pair_forces
+from pdem.model.contact import ContactModel
+from pdem.core.forces import accumulate_forces, wall_forces
+from pdem.engine.generate import build_particles
+from pdem.core.integrate import gravity_potential, kick, kick_drift, kinetic_energy_stats
+from pdem.core.materials import material_index
+from pdem.core.neighbor import (build_adjacency, build_pair_list, count_history_per_particle,
                        restore_history, store_history)
-from .timestep import choose_time_step
-from .walls import (WALL_PLANE, WallSet, build_wall_list, check_regions_in_front,
+from pdem.core.timestep import choose_time_step
+from pdem.core.walls import (WALL_PLANE, WallSet, build_wall_list, check_regions_in_front,
                     describe_wall, lowest_centre_level, rectangle_crossing)
 
 DIAGNOSTIC_COLUMNS = ["step", "time", "particles", "contacts", "wall_contacts",
@@ -91,9 +91,9 @@ class Simulation:
         bit for bit, on any number of ranks; forces are taken from it, not recomputed
         (they depend on half-step velocities that the state no longer holds).
 
-        The time step is checked first (pdem.impactcheck: the max_dt_ratio ceiling and one
+        The time step is checked first (pdem.engine.startcheck: the max_dt_ratio ceiling and one
         impact of every contact pair at that step); a refused step raises
-        ``pdem.impactcheck.TimeStepError`` (a SceneError) unless ``force`` (the library
+        ``pdem.engine.startcheck.TimeStepError`` (a SceneError) unless ``force`` (the library
         equivalent of ``pdem run --force``). The measured rows are in ``impact_rows``.
         ``check_impacts = False`` skips the measurement (pdem's own micro-impacts)."""
         self.scene = scene
@@ -130,7 +130,7 @@ class Simulation:
         self.dt = self.timestep.dt
         self.impact_rows = []
         if check_impacts:
-            from .impactcheck import check_time_step
+            from pdem.engine.startcheck import check_time_step
             self.impact_rows = check_time_step(scene, self.timestep, force=force, log=self.log)
         # the largest sphere present or yet to be poured sets the skin and the ghost width
         radii = [float(initial["radius"].max())] if len(initial["radius"]) else []
@@ -214,10 +214,10 @@ class Simulation:
         self._flags_out = np.zeros(4)
         self.timers = {k: 0.0 for k in ("integrate", "rebuild", "ghosts", "pairs", "walls",
                                         "accumulate", "diagnostics", "output")}
-        # pour insertion (pdem.insertion), None when the scene has no inlet; an inlet region
+        # pour insertion (pdem.engine.insertion), None when the scene has no inlet; an inlet region
         # behind a plane wall is refused first (its particles would start behind it)
         check_regions_in_front(scene)
-        from .insertion import Inserter
+        from pdem.engine.insertion import Inserter
         self.inserter = Inserter(self) if getattr(scene, "inlets", ()) else None
         self._energy_reference = None
         self._last_energy = None
@@ -580,7 +580,7 @@ class Simulation:
 
     def lowest_level(self, radius: float) -> float:
         """Lowest height [m] along -g a sphere centre of ``radius`` can reach in this scene
-        (pdem.walls.lowest_centre_level; cached per radius)."""
+        (pdem.core.walls.lowest_centre_level; cached per radius)."""
         key = float(radius)
         level = self._level_cache.get(key)
         if level is None:
@@ -649,7 +649,7 @@ class Simulation:
         m |g| times the domain height), a few per cent created per impact in a scene whose
         energy is mostly kinetic or stored above the floor stops the run; creation hidden by
         larger dissipation elsewhere (a pile absorbing more than the step creates) is not seen
-        (that is the start-up impact check's job, pdem.impactcheck)."""
+        (that is the start-up impact check's job, pdem.engine.startcheck)."""
         if self._last_energy is None:
             return
         energy, releasable, best, best_id = self._last_energy
@@ -675,7 +675,7 @@ class Simulation:
                 f"{best:.3g} J); {self._dt_advice()}")
 
     def book_inserted_energy(self, energy_here: float, releasable: float) -> None:
-        """Keep the energy monitor's balance when particles are inserted (pdem.insertion).
+        """Keep the energy monitor's balance when particles are inserted (pdem.engine.insertion).
 
         energy_here [J]: kinetic + gravitational energy (-m x . g) of the new particles this
         rank owns; it is booked like negative removal. releasable [J]: the releasable energy
@@ -700,7 +700,7 @@ class Simulation:
         (id, wall, depth [m], position, velocity, radius, removed), or None if none is behind.
 
         ``arrays``: position, velocity, radius, gid of the rows (owned rows or those being
-        removed). Only planes: a rectangle is two-sided (pdem.walls), its distance is >= 0."""
+        removed). Only planes: a rectangle is two-sided (pdem.core.walls), its distance is >= 0."""
         best = None
         if len(rows) == 0:
             return None
@@ -722,7 +722,7 @@ class Simulation:
 
     def _check_rectangle_crossing(self) -> None:
         """Local: record (for the next reduction) an owned particle whose last step crossed a
-        rectangle wall (pdem.walls.rectangle_crossing)."""
+        rectangle wall (pdem.core.walls.rectangle_crossing)."""
         if self._pending_tunnel is not None:
             return
         loc = self.local
@@ -870,7 +870,7 @@ def run_simulation(sim: Simulation, n_steps: int, out_dir: Path | None, *, log=p
     ``handle_signals``: while running, SIGINT/SIGTERM (main thread only) set a flag that is
     checked, collectively, at every diagnostics step; the run then writes a last row, frame and
     checkpoint and stops early. The summary (a :class:`RunOutcome`) tells which signal."""
-    from .io import DiagnosticsLog, VtuParticleWriter, XdmfParticleWriter, write_walls_vtu
+    from pdem.io import DiagnosticsLog, VtuParticleWriter, XdmfParticleWriter, write_walls_vtu
 
     scene = sim.scene
     root = sim.rank == 0
@@ -1066,7 +1066,7 @@ def frame_fields(sim: Simulation, extra: tuple = ()) -> dict | None:
 
 def scene_toml_text(scene) -> str:
     """The TOML text a scene was read from (the file, or the embedded scene); "" if unknown."""
-    from .scene import embedded_scene_text
+    from pdem.scene import embedded_scene_text
     src = str(scene.source)
     try:
         if src.startswith("<embedded ") and src.endswith(">"):
@@ -1090,8 +1090,8 @@ def checkpoint_state(sim: Simulation) -> dict | None:
 
 def write_checkpoint_collective(sim: Simulation, path: Path, scene_text: str | None = None) -> Path:
     """Gather the state to rank 0 and write ``path`` atomically there (collective)."""
-    from . import __version__
-    from .io.checkpoint import resolved_scene, write_checkpoint
+    from pdem import __version__
+    from pdem.io.checkpoint import resolved_scene, write_checkpoint
     state = checkpoint_state(sim)
     ok, err = True, ""
     if state is not None:
@@ -1114,7 +1114,7 @@ def restore_insertion(sim: Simulation, state: dict) -> None:
     """Give ``sim``'s inserter the progress and random-generator state of a checkpoint (every
     rank; the state is the same everywhere). Raises :class:`pdem.io.CheckpointError` when the
     scene has inlets but the checkpoint holds no insertion state."""
-    from .io.checkpoint import CheckpointError
+    from pdem.io.checkpoint import CheckpointError
     inserter = getattr(sim, "inserter", None)
     saved = state.get("insertion_state")
     if inserter is None:
@@ -1130,7 +1130,7 @@ def restore_insertion(sim: Simulation, state: dict) -> None:
 def load_checkpoint_collective(path: Path, scene, comm) -> "Checkpoint":
     """Read and verify checkpoint ``path`` on rank 0, check it belongs to ``scene``, and hand it
     to every rank (collective). Raises :class:`pdem.io.CheckpointError` on every rank."""
-    from .io.checkpoint import (Checkpoint, CheckpointError, physics_digest, read_checkpoint,
+    from pdem.io.checkpoint import (Checkpoint, CheckpointError, physics_digest, read_checkpoint,
                                 resolved_scene, scene_differences)
     result = None
     if comm.rank == 0:

@@ -39,8 +39,8 @@ def _default_labels(runs: list[Path]) -> list[str]:
 
 
 def main(args, out, comm_factory) -> int:
-    from .cli import EXIT_OK, UsageError
-    from .io import plot_kinetic_energy, read_diagnostics
+    from pdem.app.cli import EXIT_OK, UsageError
+    from pdem.io import plot_kinetic_energy, read_diagnostics
 
     runs = list(args.runs)
     labels = args.labels if args.labels is not None else _default_labels(runs)

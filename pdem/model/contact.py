@@ -2,8 +2,8 @@
 
 Sub-model kinds (``none`` is a real sub-model, id 0, where a kind can be absent):
 
-- normal: ``hertz`` | ``linear``           (pdem.contact.kernel)
-- damping: ``restitution`` | ``paper`` | ``none``   (pdem.contact.damping)
+- normal: ``hertz`` | ``linear``           (pdem.core.contact)
+- damping: ``restitution`` | ``paper`` | ``none``   (pdem.core.damping)
 - tangential: ``mindlin`` | ``none``
 - rolling: ``none`` | ``constant_torque`` | ``epsd``
 
@@ -19,9 +19,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..materials import pair_moduli, scaled_materials, interaction_lookup
-from . import damping as damping_models
-from .kernel import (N_PARAMS, NORMAL_HERTZ, NORMAL_LINEAR, P_E_EFF, P_ETA_ROLL, P_G_EFF,
+from pdem.core.materials import pair_moduli, scaled_materials, interaction_lookup
+from pdem.core import damping as damping_models
+from pdem.core.contact import (N_PARAMS, NORMAL_HERTZ, NORMAL_LINEAR, P_E_EFF, P_ETA_ROLL, P_G_EFF,
                      P_K_LIN, P_K_LIN_PER_MASS, P_KT_KN_ROOT, P_MU, P_MU_ROLL, P_ZETA_N, P_ZETA_T,
                      ROLLING_CONSTANT_TORQUE, ROLLING_EPSD, ROLLING_NONE, TANGENTIAL_MINDLIN,
                      TANGENTIAL_NONE)
@@ -99,7 +99,7 @@ class ContactModel:
                 try:
                     zeta = damping_models.damping_ratio(c.damping, c.normal, it.restitution)
                 except ValueError as exc:
-                    from ..scene import SceneError
+                    from pdem.scene import SceneError
                     raise SceneError(f"{scene.source}: interactions {list(it.materials)}: "
                                      f"restitution = {it.restitution}: {exc}") from None
                 row = params[i, j]

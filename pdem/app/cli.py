@@ -14,7 +14,7 @@ import time
 import traceback
 from pathlib import Path
 
-from . import __version__
+from pdem import __version__
 
 EXIT_OK = 0
 EXIT_ERROR = 1
@@ -50,8 +50,8 @@ def _agree(comm, work):
     fail on some ranks only (each rank reads the scene file itself; rank 0 alone creates the
     output folder), the ranks that did not fail would otherwise walk into the next collective
     and wait there for ever. On one rank the error is simply raised."""
-    from .io import CheckpointError
-    from .scene import SceneError
+    from pdem.io import CheckpointError
+    from pdem.scene import SceneError
     if getattr(comm, "size", 1) <= 1:
         return work()
     value, failure = None, None
@@ -75,9 +75,9 @@ def _agree(comm, work):
 # ``add_arguments(parser)`` and ``main(args, out, comm_factory) -> int`` (exit status);
 # ``comm_factory()`` returns the MPI communicator when the command needs one.
 PLUGIN_COMMANDS = {
-    "plot": ("pdem.plotting", "redraw kinetic_energy.png of one or more run folders (overlay)"),
-    "sweep": ("pdem.sweep", "measure the speed-accuracy trade over stiffness reductions and time steps"),
-    "study": ("pdem.study", "reproduce the paper's comparison (initial vs reduction 1)"),
+    "plot": ("pdem.app.plot", "redraw kinetic_energy.png of one or more run folders (overlay)"),
+    "sweep": ("pdem.app.sweep", "measure the speed-accuracy trade over stiffness reductions and time steps"),
+    "study": ("pdem.app.study", "reproduce the paper's comparison (initial vs reduction 1)"),
 }
 
 
@@ -148,14 +148,14 @@ def _comm():
 
 
 def _cmd_scenes(args, out) -> int:
-    from .scene import list_embedded_scenes
+    from pdem.scene import list_embedded_scenes
     for name, desc in list_embedded_scenes():
         out(f"{name:<18s} {desc}")
     return EXIT_OK
 
 
 def _cmd_scene(args, out) -> int:
-    from .scene import embedded_scene_text, list_embedded_scenes
+    from pdem.scene import embedded_scene_text, list_embedded_scenes
     names = [n for n, _ in list_embedded_scenes()]
     if args.name not in names:
         raise UsageError(f"no embedded scene {args.name!r}; available: {', '.join(names)}")
@@ -164,9 +164,9 @@ def _cmd_scene(args, out) -> int:
 
 
 def _cmd_params(args, out) -> int:
-    from .generate import build_particles
-    from .params import calibration_table, format_table
-    from .scene import load_scene
+    from pdem.engine.generate import build_particles
+    from pdem.analysis.params import calibration_table, format_table
+    from pdem.scene import load_scene
     _positive("dt", args.dt)
     _positive("reference-overlap", args.reference_overlap, allow_none=False)
     scene = load_scene(args.scene)
@@ -179,9 +179,9 @@ def _cmd_params(args, out) -> int:
 def _cmd_run(args, out, comm) -> int:
     import signal
 
-    from .io import CheckpointError, plot_kinetic_energy
-    from .scene import load_scene
-    from .simulation import (Simulation, load_checkpoint_collective, restore_insertion,
+    from pdem.io import CheckpointError, plot_kinetic_energy
+    from pdem.scene import load_scene
+    from pdem.engine.simulation import (Simulation, load_checkpoint_collective, restore_insertion,
                              run_simulation)
 
     def read_input():
@@ -205,9 +205,9 @@ def _cmd_run(args, out, comm) -> int:
             raise UsageError(f"--dt = {args.dt:g} s differs from the checkpoint's dt = "
                              f"{ck.state['dt']!r} s; a continuation must keep the time step "
                              "(leave --dt out)")
-    # the time step is checked as the simulation is built (pdem.impactcheck: max_dt_ratio
+    # the time step is checked as the simulation is built (pdem.engine.startcheck: max_dt_ratio
     # ceiling and every contact pair's impact); a refusal is a SceneError (exit 2)
-    from .impactcheck import format_rows
+    from pdem.engine.startcheck import format_rows
     sim = Simulation(scene, comm, dt=args.dt, log=say,
                      restart=ck.state if ck is not None else None,
                      force=getattr(args, "force", False))
@@ -309,9 +309,9 @@ def _cmd_run(args, out, comm) -> int:
 
 
 def _report_pile(scene, out_dir: Path, say) -> None:
-    """Angle of repose of the final frame, per compartment (pdem.pile via pdem.study), in the
+    """Angle of repose of the final frame, per compartment (pdem.analysis.pile via pdem.app.study), in the
     run summary and in pile.json. A state that is not a pile says why instead."""
-    from .study import _frame_index, measure_piles
+    from pdem.app.study import _frame_index, measure_piles
     h5 = out_dir / "particles.h5"
     if not h5.exists():
         return
@@ -335,8 +335,8 @@ def _report_pile(scene, out_dir: Path, say) -> None:
 
 def main(argv=None) -> int:
     """Entry point; returns the exit status (also used by ``python -m pdem``)."""
-    from .scene import SceneError
-    from .simulation import InstabilityError
+    from pdem.scene import SceneError
+    from pdem.engine.simulation import InstabilityError
 
     parser = _build_parser()
     args = parser.parse_args(argv)

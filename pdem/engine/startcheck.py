@@ -1,13 +1,13 @@
 """Start-up check of the time step: what the chosen dt does to every collision the scene can have.
 
-Every :class:`pdem.simulation.Simulation` runs :func:`check_time_step` when it is built (so
+Every :class:`pdem.engine.simulation.Simulation` runs :func:`check_time_step` when it is built (so
 ``pdem run``, library runs, in-process sweeps and studies all go through it), before anything
 else is set up:
 
 1. a step above ``[stability] max_dt_ratio`` Rayleigh times is refused (unless no pair can
    touch: a lone sphere without walls);
 2. for every pair that can touch, one head-on impact at ``simulation.max_impact_speed`` is
-   simulated through pdem itself (the micro-benchmark of :mod:`pdem.sweep`: same kernels, the
+   simulated through pdem itself (the micro-benchmark of :mod:`pdem.app.sweep`: same kernels, the
    run's dt, stiffness reduction and contact model, including the rolling model and the pair's
    rolling friction):
 
@@ -54,10 +54,10 @@ import math
 from dataclasses import dataclass
 from typing import Optional
 
-from .scene import MIN_DT_FRACTION, Interaction, Material, SceneError
+from pdem.scene import MIN_DT_FRACTION, Interaction, Material, SceneError
 
 # Onset of contact within a step, as the fraction of a step of travel beyond 2 steps at which
-# the surfaces start apart (pdem.sweep.impact_scene_text); five evenly spaced places.
+# the surfaces start apart (pdem.app.sweep.impact_scene_text); five evenly spaced places.
 CHECK_PHASES = (0.0, 0.2, 0.4, 0.6, 0.8)
 
 # Why [stability] max_energy_gain (pdem.scene) defaults to 1e-3 of the impact's kinetic
@@ -136,11 +136,11 @@ def contact_pairs(scene) -> list:
 
 def model_restitution(contact, requested: float) -> float:
     """The restitution the contact model gives in the limit dt -> 0 for a requested e
-    (pdem.contact.damping: exact for ``"restitution"``, the clipped law's value for ``"paper"``,
+    (pdem.core.damping: exact for ``"restitution"``, the clipped law's value for ``"paper"``,
     1 for ``"none"``)."""
     if contact.damping == "restitution":
         return requested
-    from .contact.damping import damping_ratio, restitution_of_damping
+    from pdem.core.damping import damping_ratio, restitution_of_damping
     return restitution_of_damping(damping_ratio(contact.damping, contact.normal, requested),
                                   contact.normal)
 
@@ -158,7 +158,7 @@ def _setup(scene, pair: ContactPair) -> dict:
 def measure_pair(scene, pair: ContactPair, dt: float) -> dict:
     """The pair's impact at step dt, worst of :data:`CHECK_PHASES` (cached). Row keys: pair,
     kind, requested, target, measured, error, energy_gain, steps, stable, reason, speed."""
-    from .sweep import impact_scene_text, run_impact
+    from pdem.app.sweep import impact_scene_text, run_impact
     key = (pair, scene.contact, float(scene.simulation.max_impact_speed), float(dt))
     hit = _CACHE.get(key)
     if hit is not None:
@@ -276,7 +276,7 @@ def format_rows(rows: list) -> str:
 
 
 def check_time_step(scene, timestep, *, force: bool = False, log=None) -> list:
-    """The start-up check (module docstring) for a :class:`pdem.timestep.TimeStepReport`.
+    """The start-up check (module docstring) for a :class:`pdem.core.timestep.TimeStepReport`.
 
     Returns the rows of :func:`impact_check` (empty when the scene has no pair to test).
     Raises :class:`TimeStepError` on a refused step unless ``force``; with ``force`` a refused
@@ -285,7 +285,7 @@ def check_time_step(scene, timestep, *, force: bool = False, log=None) -> list:
     ratio = dt / timestep.rayleigh if timestep.rayleigh > 0 else 0.0
     # floor: a Hertz impact lasts a few t_Rayleigh, so below MIN_DT_FRACTION x t_Rayleigh it
     # takes thousands of steps; much further down the impact check below exhausts its step
-    # budget (pdem.sweep.run_impact) after minutes and the run itself would crawl
+    # budget (pdem.app.sweep.run_impact) after minutes and the run itself would crawl
     if 0.0 < ratio < MIN_DT_FRACTION:
         raise TimeStepError(
             f"dt = {dt:.3g} s is {ratio:.3g} x the Rayleigh time {timestep.rayleigh:.3g} s, "

@@ -5,12 +5,12 @@ q: for a ``plane`` the signed distance d = (x - p) . n_w (one-sided: a particle 
 pushed back to the particle side), for a ``rectangle`` the Euclidean distance to the nearest point
 of the plate (faces, edges and corners; both faces are active). The contact normal points from q
 to the particle centre and the overlap is R - d. The contact force is the same law as between
-particles with R* = R_i and M* = m_i (``pdem.contact.kernel.contact_law``, evaluated in blocks by
-``pdem.forces.wall_forces`` for the walls listed by ``build_wall_list``).
+particles with R* = R_i and M* = m_i (``pdem.core.contact.contact_law``, evaluated in blocks by
+``pdem.core.forces.wall_forces`` for the walls listed by ``build_wall_list``).
 
 A centre behind a plane has an overlap above its radius and would be thrown out by a force far
 beyond any real contact; such a state is never legitimate. Starts that would create it are
-refused (``check_regions_in_front``, and pdem.generate for explicit particles), and a run whose
+refused (``check_regions_in_front``, and pdem.engine.generate for explicit particles), and a run whose
 particle gets there (a step too coarse for its speed) is stopped by the simulation, which also
 stops a step that carries a centre across a rectangle (``rectangle_crossing``).
 """
@@ -210,7 +210,7 @@ def check_regions_in_front(scene) -> None:
     (c - p) . n >= 0; then every centre placed in the region shrunk by the radius (how blocks
     and inlets place them) keeps a distance >= R from the plane, since shrinking by R per axis
     raises the distance by R (|n_x| + |n_y| + |n_z|) >= R."""
-    from .scene import SceneError
+    from pdem.scene import SceneError
     regions = [(f"particles[{b}]", blk.region_lo, blk.region_hi)
                for b, blk in enumerate(scene.particles) if blk.positions is None]
     regions += [(f"inlets[{k}]", inl.region_lo, inl.region_hi)
@@ -289,7 +289,7 @@ def rectangle_crossing(pos, vel, n_owned, dt, geom):
     A sphere cannot pass through a plate without its centre meeting the plate, where the
     overlap is its whole radius; a step that carries it across in one go skips the contact
     altogether (tunnelling). vel: the velocity of the drift, so pos - dt vel is the position
-    before it (velocity Verlet, pdem.integrate.kick_drift). Passing around an edge is not
+    before it (velocity Verlet, pdem.core.integrate.kick_drift). Passing around an edge is not
     crossing: the crossing point then lies outside the plate."""
     n_walls = geom.shape[0]
     for w in range(n_walls):

@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .materials import (effective_mass, effective_radius, pair_moduli, scaled_materials,
+from pdem.core.materials import (effective_mass, effective_radius, pair_moduli, scaled_materials,
                         sphere_mass, material_index, interaction_lookup)
 
 

@@ -9,7 +9,7 @@ names and meanings. (Parser implementation: see ``load_scene``.)
 Public functions
 ----------------
 ``load_scene(source) -> Scene``
-    ``source`` is a path to a TOML file or the name of an embedded scene (``pdem/scenes/NAME.toml``).
+    ``source`` is a path to a TOML file or the name of an embedded scene (``pdem/scene/embedded/NAME.toml``).
     An existing file wins over an embedded scene of the same name.
 ``parse_scene(text, source="<string>", name="scene") -> Scene``
     The same from TOML text (``source`` is what error messages name).
@@ -68,14 +68,14 @@ Sections and keys ("required" = no default; every other key may be left out):
     generated: ``count`` >= 1, ``arrangement`` = ``"random"`` | ``"lattice"``, ``region`` =
     ``{ lo = [...], hi = [...] }`` inside the domain with lo < hi, ``seed`` >= 0 (default 0),
     ``velocity`` 3-vector for every particle of the block (default zero). Placement: see
-    :mod:`pdem.generate`.
-``[[inlets]]`` (optional): pour insertion (see :mod:`pdem.insertion`). ``material``, ``radius`` >
+    :mod:`pdem.engine.generate`.
+``[[inlets]]`` (optional): pour insertion (see :mod:`pdem.engine.insertion`). ``material``, ``radius`` >
     0 [m], ``count`` >= 1 (particles to insert in total), ``rate`` > 0 [particles/s] and
     ``region = { lo = [...], hi = [...] }`` (inside the domain, lo < hi, at least one diameter
     on every axis) required; ``velocity`` 3-vector [m/s] (default zero), ``seed`` >= 0 (default
     0), ``start`` >= 0 [s] (default 0), ``interval`` > 0 [s] between insertion batches (default
     ``None``: the time the rate needs to fill half the region's capacity, see
-    :func:`pdem.insertion.default_interval`). Inlet materials count as particle materials for
+    :func:`pdem.engine.insertion.default_interval`). Inlet materials count as particle materials for
     the [[interactions]] rule below.
 ``[output]`` (required): ``interval`` > 0 [s] required; ``diagnostics_every`` >= 1 [steps]
     (default 100); ``progress_every`` > 0 [wall s] (default 2.0); ``formats`` = non-empty array
@@ -96,7 +96,7 @@ lowest level each particle can reach, at the start plus what inlets supply; see
 ``max_restitution_error`` > 0 (default 0.1): every simulation (``pdem run``, library, sweep)
 first simulates, with the run's dt, one head-on impact at max_impact_speed of every pair that
 can touch (each pair of particle kinds, each particle kind on each wall material;
-pdem.impactcheck) and refuses the step (SceneError, exit 2, unless ``--force`` /
+pdem.engine.startcheck) and refuses the step (SceneError, exit 2, unless ``--force`` /
 ``Simulation(..., force=True)``) when a measured restitution is off by more than this fraction
 of the contact model's, naming the pair and the largest step that passes.
 ``max_energy_gain`` > 0 (default 0.001): the same check refuses a step at which such an impact
@@ -131,6 +131,50 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
     import tomli as tomllib  # type: ignore[no-redef]
 
 Vec3 = Tuple[float, float, float]
+
+
+__all__ = [
+    "SceneError",
+    "SimulationSettings",
+    "Domain",
+    "ContactSettings",
+    "Material",
+    "Interaction",
+    "Wall",
+    "ParticleBlock",
+    "Inlet",
+    "OutputSettings",
+    "NeighborSettings",
+    "DecompositionSettings",
+    "StabilitySettings",
+    "Scene",
+    "parse_scene",
+    "list_embedded_scenes",
+    "embedded_scene_text",
+    "load_scene",
+    "OUTPUT_FORMATS",
+    "EXTRA_FIELDS",
+    "NORMAL_MODELS",
+    "DAMPING_MODELS",
+    "TANGENTIAL_MODELS",
+    "ROLLING_MODELS",
+    "WALL_KINDS",
+    "ARRANGEMENTS",
+    "DECOMPOSITION_AXES",
+    "MAX_LENGTH",
+    "MAX_SPEED",
+    "MAX_SPIN",
+    "MAX_GRAVITY",
+    "MAX_TIME",
+    "MAX_WALL_TIME",
+    "MIN_RADIUS",
+    "MAX_STIFFNESS_REDUCTION",
+    "MAX_COUNT",
+    "MAX_SEED",
+    "MAX_COEFFICIENT",
+    "MAX_ENERGY_GROWTH",
+    "MIN_DT_FRACTION",
+]
 
 
 class SceneError(ValueError):
@@ -212,7 +256,7 @@ class ParticleBlock:
 
 @dataclass(frozen=True)
 class Inlet:
-    """A pour inlet: ``count`` spheres enter ``region`` at ``rate`` per second (pdem.insertion)."""
+    """A pour inlet: ``count`` spheres enter ``region`` at ``rate`` per second (pdem.engine.insertion)."""
     material: str = ""
     radius: float = 0.0                          # m
     count: int = 0                               # particles to insert in total (>= 1)
@@ -252,7 +296,7 @@ class StabilitySettings:
     energy_growth: float = 0.05      # allowed rise of kinetic + gravitational energy, as a
                                      # fraction of the releasable energy (exit 3)
     max_dt_ratio: float = 3.0        # dt / t_Rayleigh above which a Simulation refuses to start
-    max_restitution_error: float = 0.1  # start-up impact check (pdem.impactcheck) limit
+    max_restitution_error: float = 0.1  # start-up impact check (pdem.engine.startcheck) limit
                                      # without --force (exit 2)
     max_energy_gain: float = 1e-3    # kinetic energy an impact of the start-up check may gain,
                                      # as a fraction of what it brought (exit 2)
@@ -274,7 +318,7 @@ class Scene:
     decomposition: DecompositionSettings = field(default_factory=DecompositionSettings)
     stability: StabilitySettings = field(default_factory=StabilitySettings)
     description: str = ""            # one line: the scene file's leading "# ..." comment
-    inlets: Tuple[Inlet, ...] = ()   # pour insertion ([[inlets]]), pdem.insertion
+    inlets: Tuple[Inlet, ...] = ()   # pour insertion ([[inlets]]), pdem.engine.insertion
 
 
 # --------------------------------------------------------------------------------------------
@@ -387,10 +431,10 @@ MAX_STIFFNESS_REDUCTION = 1e6
 MAX_COUNT = 10 ** 8       # particles per block or inlet
 MAX_SEED = 2 ** 63 - 1    # stored as int64
 MAX_COEFFICIENT = 100.0   # friction, rolling friction, stability tolerances
-MAX_ENERGY_GROWTH = 1e12  # pdem.sweep measures unstable impacts with the monitor relaxed to it
+MAX_ENERGY_GROWTH = 1e12  # pdem.app.sweep measures unstable impacts with the monitor relaxed to it
 
 
-MIN_DT_FRACTION = 1e-3     # below it a contact takes thousands of steps (see pdem.impactcheck)
+MIN_DT_FRACTION = 1e-3     # below it a contact takes thousands of steps (see pdem.engine.startcheck)
 _SEED = ((lambda v: 0 <= v <= MAX_SEED), f"in [0, {MAX_SEED}]")
 
 
@@ -990,7 +1034,7 @@ def parse_scene(text: str, source: str = "<string>", name: str = "scene") -> Sce
 # --------------------------------------------------------------------------------------------
 
 def _scene_dir():
-    return resources.files("pdem.scenes")
+    return resources.files("pdem.scene.embedded")
 
 
 def _embedded_names() -> list:
@@ -1007,7 +1051,7 @@ def list_embedded_scenes() -> list:
 
 
 def embedded_scene_text(name: str) -> str:
-    """The TOML text of embedded scene ``name`` (``pdem/scenes/NAME.toml``)."""
+    """The TOML text of embedded scene ``name`` (``pdem/scene/embedded/NAME.toml``)."""
     names = _embedded_names()
     if name not in names:
         raise SceneError(f"<embedded {name}>: no embedded scene of that name; embedded scenes: "

@@ -8,13 +8,13 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .contact.kernel import (BLOCK, COEFFICIENT_COLUMNS, NORMAL_HERTZ, ROLLING_NONE,
+from pdem.core.contact import (BLOCK, COEFFICIENT_COLUMNS, NORMAL_HERTZ, ROLLING_NONE,
                              TANGENTIAL_NONE, WB_E, WB_FN, WB_FX, WB_FY, WB_FZ, WB_KN, WB_M,
                              WB_NX, WB_NY, WB_NZ, WB_OSX, WB_OSY, WB_OSZ, WB_OV, WB_R, WB_ROWS,
                              WB_SX, WB_SY, WB_SZ, WB_TX, WB_TY, WB_TZ, WB_VX, WB_VY, WB_VZ,
                              all_equal, fill_coefficient_rows, given_normal_block,
                              rolling_torque)
-from .walls import G_MATERIAL, wall_separation
+from pdem.core.walls import G_MATERIAL, wall_separation
 
 
 @njit(cache=True)
@@ -24,7 +24,7 @@ def accumulate_forces(n_owned, adj_start, adj_pair, adj_mid, pair_force, pair_to
     """force, torque (n_owned, 3) of every owned particle [N], [N m].
 
     Pair contributions: +pair_force on the lo end, -pair_force on the hi end; torque -R_i (n x Ft)
-    on both ends (pdem.contact.kernel); rolling torque +pair_roll on lo, -pair_roll on hi. Walls:
+    on both ends (pdem.core.contact); rolling torque +pair_roll on lo, -pair_roll on hi. Walls:
     wall_force (entries, 6) from ``wall_forces``, row i's entries wall_start[i] ..
     wall_start[i + 1] in wall-index order. Gravity: m g.
     """
@@ -42,7 +42,7 @@ def accumulate_forces(n_owned, adj_start, adj_pair, adj_mid, pair_force, pair_to
         ry = 0.0
         rz = 0.0
         # partners with lower ids first (this row is the pair's hi end: minus the pair force),
-        # then higher ids (the lo end): partner-id order (pdem.neighbor.build_adjacency)
+        # then higher ids (the lo end): partner-id order (pdem.core.neighbor.build_adjacency)
         for k in range(adj_start[i], adj_mid[i]):
             p = adj_pair[k]
             fx -= pair_force[p, 0]
@@ -98,8 +98,8 @@ def wall_forces(n_owned, wall_start, wall_index, pos, vel, omega, radius, mass, 
                 wall_force):
     """Force and torque on each owned particle from each wall listed for it.
 
-    The same contact law as between particles with R* = R_i, M* = m_i (pdem.walls). Listed
-    walls (wall_start, wall_index: pdem.walls.build_wall_list); wall_hist (n_owned * n_walls, H)
+    The same contact law as between particles with R* = R_i, M* = m_i (pdem.core.walls). Listed
+    walls (wall_start, wall_index: pdem.core.walls.build_wall_list); wall_hist (n_owned * n_walls, H)
     the wall springs (or (0, 0) without history); wall_force (entries, 6): force [N] and
     torque [N m] (-R_i n x Ft plus the rolling torque) per listed wall, zero when not touching.
     Touching contacts run through the vectorised block law (contact.kernel.given_normal_block).

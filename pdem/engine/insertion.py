@@ -48,7 +48,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .walls import wall_separation
+from pdem.core.walls import wall_separation
 
 CAPACITY_FRACTION = 0.3     # packing fraction random sequential addition reaches easily
 CANDIDATE_FACTOR = 8        # candidates drawn per particle a batch needs
@@ -230,7 +230,7 @@ class _InletState:
 
 
 class Inserter:
-    """Pour insertion for a :class:`pdem.simulation.Simulation` (``scene.inlets``).
+    """Pour insertion for a :class:`pdem.engine.simulation.Simulation` (``scene.inlets``).
 
     Engine API: ``due(step, time)`` (pure, identical on every rank) and, on the rebuild it then
     forces, ``owned = insert(owned, sim)`` before migration (collective: one

@@ -1,0 +1,1 @@
+"""The command line: errors and exit codes, the parser and one module per command."""
