@@ -24,6 +24,7 @@ import pytest
 
 from pdem.engine import startcheck as ic
 from pdem.app import sweep as sw
+from pdem.engine import impacts
 from pdem.core.damping import damping_ratio_for_restitution, restitution_of_damping
 from pdem.engine.startcheck import TimeStepError
 from pdem.scene import SceneError, embedded_scene_text, load_scene, parse_scene
@@ -32,7 +33,7 @@ from pdem.engine.simulation import InstabilityError, Simulation, run_simulation
 GARBAGE_RESTITUTION = 0.20      # relative restitution error that counts as garbage
 CHECK_LIMIT = 0.10              # [stability] max_restitution_error, default
 SANDPILE = load_scene("sandpile")
-SETUP = sw.benchmark_setup(SANDPILE)     # alumina, R = 3 mm, glass wall, e = 0.98, 3 m/s
+SETUP = impacts.benchmark_setup(SANDPILE)     # alumina, R = 3 mm, glass wall, e = 0.98, 3 m/s
 ALUMINA_PP = "particle-particle alumina (R = 0.003 m) - alumina (R = 0.003 m)"
 ALUMINA_PW = "particle-wall alumina (R = 0.003 m) on glass wall"
 
@@ -51,7 +52,7 @@ def impact_text(setup, reduction, frac, kind="pp", phase=0.5, e=None, friction=N
                 diagnostics_every=10, dt=None):
     t_r = sw.rayleigh_time(SANDPILE, reduction) if setup is SETUP else setup["t_r"](reduction)
     dt = frac * t_r if dt is None else dt
-    text = sw.impact_scene_text(setup, reduction, dt, kind, phase=phase, restitution=e,
+    text = impacts.impact_scene_text(setup, reduction, dt, kind, phase=phase, restitution=e,
                                 friction=friction, angle_deg=angle)
     return dt, text.replace("diagnostics_every = 1\n", f"diagnostics_every = {diagnostics_every}\n")
 
@@ -82,7 +83,7 @@ def collide(setup, reduction, frac, kind="pp", phase=0.5, e=None, friction=None,
     out["sim"] = sim
     v0 = sim.local["velocity"][:sim.n_owned].copy()
     w0 = sim.local["angular_velocity"][:sim.n_owned].copy()
-    ke0 = sw._kinetic(sim)
+    ke0 = impacts.kinetic_energy(sim)
     n = int(budget * sim.timestep.hertz / dt) + 12
     try:
         run_simulation(sim, n, None, log=lambda *a: None, write_frames=False)
@@ -101,7 +102,7 @@ def collide(setup, reduction, frac, kind="pp", phase=0.5, e=None, friction=None,
         u0, u1 = v0[0, 0] - R * w0[0, 1], v[0, 0] - R * w[0, 1]
         out["beta"] = -u1 / u0 if u0 else math.nan
         out["v"], out["w"] = v[0], w[0]
-    out["energy_ratio"] = sw._kinetic(sim) / ke0
+    out["energy_ratio"] = impacts.kinetic_energy(sim) / ke0
     return out
 
 
@@ -359,9 +360,9 @@ def test_impact_check_is_cached(monkeypatch):
     """Each distinct pair is measured once per process: a second simulation of the same scene
     at the same step runs no micro-impact."""
     calls = []
-    real = sw.run_impact
+    real = impacts.run_impact
     monkeypatch.setattr(ic, "_CACHE", {})
-    monkeypatch.setattr(sw, "run_impact", lambda *a, **k: calls.append(1) or real(*a, **k))
+    monkeypatch.setattr(impacts, "run_impact", lambda *a, **k: calls.append(1) or real(*a, **k))
     Simulation(load_scene("sandpile"))
     assert len(calls) == 2 * len(ic.CHECK_PHASES)           # alumina-alumina, alumina-glass
     Simulation(load_scene("sandpile"))

@@ -9,6 +9,8 @@ import sys
 import pytest
 
 from pdem.app import sweep as sw
+from pdem.engine import impacts
+from pdem.engine.simulation import Simulation
 from pdem.scene import load_scene, parse_scene
 
 SMALL_SCENE = """# eight alumina spheres dropped into a glass box
@@ -210,7 +212,7 @@ def test_scene_text_with_reduction_round_trips():
 
 @pytest.fixture(scope="module")
 def setup():
-    return sw.benchmark_setup(load_scene("sandpile"))
+    return impacts.benchmark_setup(load_scene("sandpile"))
 
 
 def test_rayleigh_time_scales_with_reduction():
@@ -247,7 +249,8 @@ def test_oblique_impact_in_gross_sliding_matches_the_closed_form(setup, angle):
     restitution."""
     it = setup["pw"]
     dt = 0.2 * sw.rayleigh_time(load_scene("sandpile"), 10.0)
-    res = sw.run_impact(sw.impact_scene_text(setup, 10.0, dt, "pw", angle_deg=angle), "pw")
+    res = impacts.run_impact(impacts.impact_scene_text(setup, 10.0, dt, "pw", angle_deg=angle), "pw",
+                             Simulation)
     assert res["stable"]
     tan = math.tan(math.radians(angle))
     assert tan > 3.5 * it.friction * (1 + res["restitution"])

@@ -42,6 +42,10 @@ from pathlib import Path
 
 import numpy as np
 
+from pdem.engine.impacts import benchmark_setup, impact_scene_text, run_impact
+from pdem.engine.simulation import Simulation
+from pdem.scene.writer import dump_toml
+
 PAPER_FULL_DT = 1e-6      # the paper's "initial" configuration (real moduli)
 PAPER_REDUCED_DT = 1e-5   # the paper's "reduction 1" (E, G / 10)
 PAPER_REDUCTION = 10.0
@@ -179,206 +183,15 @@ def parse_tolerance(text: str) -> dict:
 # micro-benchmarks
 # ------------------------------------------------------------------------------------------
 
-def _vec(v) -> str:
-    return "[" + ", ".join(repr(float(x)) for x in v) + "]"
-
-
-def _material_toml(m) -> list:
-    return [f"[materials.{m.name}]", f"density = {m.density!r}",
-            f"youngs_modulus = {m.youngs_modulus!r}", f"shear_modulus = {m.shear_modulus!r}",
-            f"poisson_ratio = {m.poisson_ratio!r}", ""]
-
-
-def _contact_toml(contact, reduction: float, damping: str | None = None) -> list:
-    lines = ["[contact]", f'normal = "{contact.normal}"',
-             f'damping = "{damping or contact.damping}"', f'tangential = "{contact.tangential}"',
-             f'rolling = "{contact.rolling}"', f"stiffness_reduction = {float(reduction)!r}"]
-    if contact.rolling == "epsd":
-        lines.append(f"rolling_damping = {contact.rolling_damping!r}")
-    if contact.linear_stiffness is not None:
-        lines.append(f"linear_stiffness = {contact.linear_stiffness!r}")
-    if contact.collision_duration is not None:
-        lines.append(f"collision_duration = {contact.collision_duration!r}")
-    return lines + [""]
-
-
-def benchmark_setup(scene) -> dict:
-    """Material, radius, interactions and wall material the micro-benchmarks use: the first
-    particle block's (or else the first inlet's) material and radius, the first wall's
-    material."""
-    inlets = getattr(scene, "inlets", ())
-    if not scene.particles and not inlets:
-        raise SweepError(f"{scene.source}: the scene has no particles to benchmark")
-    block = scene.particles[0] if scene.particles else inlets[0]
-    mats = {m.name: m for m in scene.materials}
-    inter = {it.materials: it for it in scene.interactions}
-    pmat = mats[block.material]
-    pp = inter.get((pmat.name, pmat.name))
-    wall_mat = mats[scene.walls[0].material] if scene.walls else None
-    pw = inter.get(tuple(sorted((pmat.name, wall_mat.name)))) if wall_mat is not None else None
-    return {"material": pmat, "radius": float(block.radius), "pp": pp, "wall_material": wall_mat,
-            "pw": pw, "speed": float(scene.simulation.max_impact_speed),
-            "contact": scene.contact, "stability": scene.stability}
-
-
-def impact_scene_text(setup: dict, reduction: float, dt: float, kind: str, *, phase: float = 0.5,
-                      damping: str | None = None, angle_deg: float = 0.0,
-                      restitution: float | None = None, friction: float | None = None,
-                      monitor: bool = True) -> str:
-    """TOML of a two-sphere head-on impact (``kind = "pp"``; relative speed v along x, centre of
-    mass at rest) or of a sphere hitting a plane wall z = 0 (``kind = "pw"``; speed v at
-    ``angle_deg`` from the normal). The second sphere is ``setup["material_b"]`` /
-    ``setup["radius_b"]`` when given (default: a copy of the first). The surfaces start
-    (2 + phase) steps of travel apart. The scene's rolling model and the pair's
-    rolling_friction are kept. ``monitor = False`` relaxes the overlap and energy limits of
-    the stability monitor (to measure what an unstable step would produce; NaN is still
-    caught)."""
-    m, R, v = setup["material"], setup["radius"], setup["speed"]
-    m_b = setup.get("material_b") or m
-    R_b = float(setup.get("radius_b") or R)
-    st = setup["stability"]
-    lines = ["[simulation]", f"dt = {float(dt)!r}", "duration = 1.0",
-             "gravity = [0.0, 0.0, 0.0]", f"max_impact_speed = {v!r}", ""]
-    gap = (2.0 + phase) * v * dt
-    half = 8.0 * max(R, R_b) + 50.0 * v * dt
-    if kind == "pp":
-        it = setup["pp"]
-        lines += ["[domain]", f"lo = {_vec([-half] * 3)}", f"hi = {_vec([half] * 3)}", ""]
-    else:
-        it = setup["pw"]
-        lines += ["[domain]", f"lo = {_vec([-half, -half, -R])}", f"hi = {_vec([half, half, half])}",
-                  ""]
-    if it is None:
-        raise SweepError(f"no interaction for the {kind} benchmark")
-    lines += _contact_toml(setup["contact"], reduction, damping)
-    lines += _material_toml(m)
-    other = m_b if kind == "pp" else setup["wall_material"]
-    if other.name != m.name:
-        lines += _material_toml(other)
-    e = it.restitution if restitution is None else restitution
-    mu = it.friction if friction is None else friction
-    lines += ["[[interactions]]", f"materials = [\"{it.materials[0]}\", \"{it.materials[1]}\"]",
-              f"restitution = {float(e)!r}", f"friction = {float(mu)!r}",
-              f"rolling_friction = {float(it.rolling_friction)!r}", ""]
-    if kind == "pp":
-        if m_b == m and R_b == R:
-            x = R + 0.5 * gap
-            lines += ["[[particles]]", f'material = "{m.name}"', f"radius = {R!r}",
-                      f"positions = [{_vec([-x, 0, 0])}, {_vec([x, 0, 0])}]",
-                      f"velocities = [{_vec([0.5 * v, 0, 0])}, {_vec([-0.5 * v, 0, 0])}]", ""]
-        else:
-            # centre of mass at rest: each sphere moves with the other's share of the mass
-            mass_a, mass_b = m.density * R ** 3, m_b.density * R_b ** 3
-            va, vb = v * mass_b / (mass_a + mass_b), -v * mass_a / (mass_a + mass_b)
-            lines += ["[[particles]]", f'material = "{m.name}"', f"radius = {R!r}",
-                      f"positions = [{_vec([-(R + 0.5 * gap), 0, 0])}]",
-                      f"velocities = [{_vec([va, 0, 0])}]", "",
-                      "[[particles]]", f'material = "{m_b.name}"', f"radius = {R_b!r}",
-                      f"positions = [{_vec([R_b + 0.5 * gap, 0, 0])}]",
-                      f"velocities = [{_vec([vb, 0, 0])}]", ""]
-    else:
-        a = math.radians(angle_deg)
-        vn, vt = v * math.cos(a), v * math.sin(a)
-        lines += ["[[walls]]", 'kind = "plane"', "point = [0.0, 0.0, 0.0]",
-                  "normal = [0.0, 0.0, 1.0]", f'material = "{setup["wall_material"].name}"', "",
-                  "[[particles]]", f'material = "{m.name}"', f"radius = {R!r}",
-                  f"positions = [{_vec([0, 0, R + gap * math.cos(a)])}]",
-                  f"velocities = [{_vec([vt, 0, -vn])}]", ""]
-    lines += ["[output]", "interval = 1.0", "diagnostics_every = 1", "",
-              "[stability]",
-              f"max_overlap_ratio = {st.max_overlap_ratio if monitor else 0.999!r}",
-              f"energy_growth = {st.energy_growth if monitor else 1e12!r}", ""]
-    return "\n".join(lines)
-
-
-def _kinetic(sim) -> float:
-    n = sim.n_owned
-    loc = sim.local
-    m = loc["mass"][:n]
-    e = 0.5 * float(np.sum(m * np.sum(loc["velocity"][:n] ** 2, axis=1)))
-    if sim.rotation:
-        inertia = 0.4 * m * loc["radius"][:n] ** 2
-        e += 0.5 * float(np.sum(inertia * np.sum(loc["angular_velocity"][:n] ** 2, axis=1)))
-    return e
-
-
-def run_impact(text: str, kind: str, max_steps: int = 200000) -> dict:
-    """Run one impact scene until the contact has ended and the bodies separate.
-
-    Returns dict(restitution, overlap (max ratio), steps (in contact), energy_ratio,
-    tangential (contact-point restitution, pw only), stable, reason). The pdem stability
-    monitor (NaN, overlap limit, energy growth) is active: InstabilityError -> stable False."""
-    from pdem.scene import parse_scene
-    from pdem.engine.simulation import InstabilityError, Simulation
-
-    scene = parse_scene(text, source=f"<sweep {kind} impact>", name=f"impact-{kind}")
-    # this impact is itself the measurement of what the step does: no start-up check on it
-    sim = Simulation(scene, check_impacts=False)
-    out = {"restitution": math.nan, "overlap": 0.0, "steps": 0, "energy_ratio": math.nan,
-           "tangential": math.nan, "stable": True, "reason": ""}
-    if sim.n_owned == 0:
-        out.update(stable=False, reason="no particle")
-        return out
-    loc = sim.local
-    R = float(loc["radius"][0])
-
-    def state():
-        v = sim.local["velocity"][:sim.n_owned].copy()
-        w = (sim.local["angular_velocity"][:sim.n_owned].copy() if sim.rotation
-             else np.zeros_like(v))
-        order = np.argsort(sim.local["gid"][:sim.n_owned])
-        return v[order], w[order]
-
-    v0, w0 = state()
-    ke0 = _kinetic(sim)
-    started = ended = False
-    try:
-        sim.diagnostics()
-        sim.check_energy()
-        for _ in range(max_steps):
-            sim.advance()
-            sim.diagnostics()
-            sim.check_energy()
-            ratio = float(sim.last_overlap_ratio)
-            if ratio > 0.0:
-                started = True
-                out["steps"] += 1
-                out["overlap"] = max(out["overlap"], ratio)
-            elif started:
-                ended = True
-                break
-            if sim.n_owned < (2 if kind == "pp" else 1):
-                raise_reason = "a particle left the benchmark domain"
-                out.update(stable=False, reason=raise_reason)
-                return out
-        sim.check_stability()
-    except InstabilityError as exc:
-        out.update(stable=False, reason=str(exc))
-        return out
-    if not ended:
-        out.update(stable=False, reason="the contact did not end within the step budget")
-        return out
-    v1, w1 = state()
-    out["energy_ratio"] = _kinetic(sim) / ke0 if ke0 > 0 else math.nan
-    if kind == "pp":
-        out["restitution"] = -(v1[0, 0] - v1[1, 0]) / (v0[0, 0] - v0[1, 0])
-    else:
-        out["restitution"] = v1[0, 2] / -v0[0, 2]
-        u0 = v0[0, 0] - R * w0[0, 1]
-        u1 = v1[0, 0] - R * w1[0, 1]
-        if abs(u0) > 0:
-            out["tangential"] = -u1 / u0
-    return out
-
-
 def _measure(setup, reduction, dt, kind, reasons, label, **kw) -> dict:
     """One impact with pdem's stability monitor on; if the monitor stops it, the reason is
     recorded and the impact is measured again with the monitor relaxed, so that the columns
     show what that step produces (impacts_stable = False then marks the row)."""
-    res = run_impact(impact_scene_text(setup, reduction, dt, kind, **kw), kind)
+    res = run_impact(impact_scene_text(setup, reduction, dt, kind, **kw), kind, Simulation)
     if not res["stable"]:
         reasons.append(f"{label}: {res['reason']}")
-        res = run_impact(impact_scene_text(setup, reduction, dt, kind, monitor=False, **kw), kind)
+        res = run_impact(impact_scene_text(setup, reduction, dt, kind, monitor=False, **kw), kind,
+                         Simulation)
         res["stopped"] = True
     return res
 
@@ -537,7 +350,7 @@ def start_up_refusal(scene, reduction: float, dt: float) -> str:
     ts = choose_time_step(scaled, build_particles(scaled), float(dt),
                           ContactModel.from_scene(scaled).linear_stiffness)
     try:
-        check_time_step(scaled, ts)
+        check_time_step(scaled, ts, simulation_class=Simulation)
     except TimeStepError as exc:
         return str(exc)
     return ""
@@ -583,51 +396,6 @@ def run_scene_inprocess(scene, reduction: float, dt: float, n_steps: int, out_di
         col["angle_of_repose"], col["angle_note"] = measure_angle(scaled, frame["position"],
                                                                   frame["radius"])
     return col
-
-
-# -- a TOML writer for the scene subset (tables, [materials.X], [[arrays]], inline tables) --
-
-def _toml_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        return repr(v)
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
-    raise TypeError(f"cannot write {type(v).__name__} to TOML")
-
-
-def dump_toml(doc: dict) -> str:
-    lines = []
-
-    def section(prefix, table):
-        lines.append(f"[{prefix}]")
-        for k, v in table.items():
-            if not isinstance(v, dict):
-                lines.append(f"{k} = {_toml_value(v)}")
-        lines.append("")
-        for k, v in table.items():
-            if isinstance(v, dict):
-                section(f"{prefix}.{k}", v)
-
-    for key, val in doc.items():
-        if not isinstance(val, (dict, list)):
-            lines.insert(0, f"{key} = {_toml_value(val)}")
-    for key, val in doc.items():
-        if isinstance(val, dict):
-            section(key, val)
-        elif isinstance(val, list) and val and all(isinstance(x, dict) for x in val):
-            for entry in val:
-                lines.append(f"[[{key}]]")
-                lines.extend(f"{k} = {_toml_value(x)}" for k, x in entry.items())
-                lines.append("")
-    return "\n".join(lines)
 
 
 def scene_text_with_reduction(source: str, reduction: float) -> str:

@@ -32,6 +32,7 @@ from pdem.core.contact import pair_forces
 from pdem.model.contact import ContactModel
 from pdem.core.forces import accumulate_forces, wall_forces
 from pdem.engine.generate import build_particles
+from pdem.engine.monitor import InstabilityError
 from pdem.core.integrate import gravity_potential, kick, kick_drift, kinetic_energy_stats
 from pdem.core.materials import material_index
 from pdem.core.neighbor import (build_adjacency, build_pair_list, count_history_per_particle,
@@ -45,10 +46,6 @@ DIAGNOSTIC_COLUMNS = ["step", "time", "particles", "contacts", "wall_contacts",
                       "max_overlap_ratio", "removed", "imbalance", "wall_seconds"]
 
 AXES = {"x": 0, "y": 1, "z": 2}
-
-
-class InstabilityError(RuntimeError):
-    """The run became numerically unstable (NaN, runaway overlap). CLI exit status 3."""
 
 
 @dataclass
@@ -131,7 +128,8 @@ class Simulation:
         self.impact_rows = []
         if check_impacts:
             from pdem.engine.startcheck import check_time_step
-            self.impact_rows = check_time_step(scene, self.timestep, force=force, log=self.log)
+            self.impact_rows = check_time_step(scene, self.timestep, simulation_class=type(self),
+                                               force=force, log=self.log)
         # the largest sphere present or yet to be poured sets the skin and the ghost width
         radii = [float(initial["radius"].max())] if len(initial["radius"]) else []
         radii += [i.radius for i in getattr(scene, "inlets", ())]

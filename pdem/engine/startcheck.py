@@ -7,7 +7,7 @@ else is set up:
 1. a step above ``[stability] max_dt_ratio`` Rayleigh times is refused (unless no pair can
    touch: a lone sphere without walls);
 2. for every pair that can touch, one head-on impact at ``simulation.max_impact_speed`` is
-   simulated through pdem itself (the micro-benchmark of :mod:`pdem.app.sweep`: same kernels, the
+   simulated through pdem itself (the micro-benchmark of :mod:`pdem.engine.impacts`: same kernels, the
    run's dt, stiffness reduction and contact model, including the rolling model and the pair's
    rolling friction):
 
@@ -54,10 +54,11 @@ import math
 from dataclasses import dataclass
 from typing import Optional
 
+from pdem.engine import impacts
 from pdem.scene import MIN_DT_FRACTION, Interaction, Material, SceneError
 
 # Onset of contact within a step, as the fraction of a step of travel beyond 2 steps at which
-# the surfaces start apart (pdem.app.sweep.impact_scene_text); five evenly spaced places.
+# the surfaces start apart (pdem.engine.impacts.impact_scene_text); five evenly spaced places.
 CHECK_PHASES = (0.0, 0.2, 0.4, 0.6, 0.8)
 
 # Why [stability] max_energy_gain (pdem.scene) defaults to 1e-3 of the impact's kinetic
@@ -155,10 +156,9 @@ def _setup(scene, pair: ContactPair) -> dict:
             "stability": scene.stability}
 
 
-def measure_pair(scene, pair: ContactPair, dt: float) -> dict:
+def measure_pair(scene, pair: ContactPair, dt: float, simulation_class) -> dict:
     """The pair's impact at step dt, worst of :data:`CHECK_PHASES` (cached). Row keys: pair,
     kind, requested, target, measured, error, energy_gain, steps, stable, reason, speed."""
-    from pdem.app.sweep import impact_scene_text, run_impact
     key = (pair, scene.contact, float(scene.simulation.max_impact_speed), float(dt))
     hit = _CACHE.get(key)
     if hit is not None:
@@ -172,9 +172,9 @@ def measure_pair(scene, pair: ContactPair, dt: float) -> dict:
            "speed": setup["speed"]}
     for phase in CHECK_PHASES:
         try:
-            text = impact_scene_text(setup, scene.contact.stiffness_reduction, dt, pair.kind,
+            text = impacts.impact_scene_text(setup, scene.contact.stiffness_reduction, dt, pair.kind,
                                      phase=phase, monitor=False)
-            res = run_impact(text, pair.kind)
+            res = impacts.run_impact(text, pair.kind, simulation_class)
         except Exception as exc:  # noqa: BLE001 - a step this bad can break the micro-run itself
             res = {"restitution": math.nan, "steps": 0, "stable": False, "energy_ratio": math.nan,
                    "reason": f"the impact could not be simulated ({type(exc).__name__}: {exc})"}
@@ -198,11 +198,11 @@ def passes(row: dict, stability) -> bool:
             and not row["energy_gain"] > stability.max_energy_gain)
 
 
-def impact_check(scene, dt: float) -> list:
+def impact_check(scene, dt: float, simulation_class) -> list:
     """One row (see :func:`measure_pair`, plus ``passed``) per contact pair of the scene."""
     rows = []
     for pair in contact_pairs(scene):
-        row = measure_pair(scene, pair, dt)
+        row = measure_pair(scene, pair, dt, simulation_class)
         row["passed"] = passes(row, scene.stability)
         rows.append(row)
     return rows
@@ -219,7 +219,7 @@ def _floor_digits(x: float, digits: int = 3) -> float:
     return value
 
 
-def largest_passing_dt(scene, pair: ContactPair, dt: float) -> Optional[float]:
+def largest_passing_dt(scene, pair: ContactPair, dt: float, simulation_class) -> Optional[float]:
     """The largest step below dt (at which the pair fails) at which the pair passes, to within
     :data:`BISECTION_RATIO`: halving until a step passes, then bisection (geometric) between it
     and the last failing one. None when nothing down to SEARCH_FLOOR x dt passes."""
@@ -228,30 +228,30 @@ def largest_passing_dt(scene, pair: ContactPair, dt: float) -> Optional[float]:
         lo *= 0.5
         if lo < SEARCH_FLOOR * dt:
             return None
-        if passes(measure_pair(scene, pair, lo), scene.stability):
+        if passes(measure_pair(scene, pair, lo, simulation_class), scene.stability):
             break
         hi = lo
     while hi / lo > BISECTION_RATIO:
         mid = math.sqrt(lo * hi)
-        if passes(measure_pair(scene, pair, mid), scene.stability):
+        if passes(measure_pair(scene, pair, mid, simulation_class), scene.stability):
             lo = mid
         else:
             hi = mid
     return lo
 
 
-def suggest_dt(scene, dt: float, failing: list) -> Optional[float]:
+def suggest_dt(scene, dt: float, failing: list, simulation_class) -> Optional[float]:
     """The largest step (3 significant digits, rounded down) below dt at which every pair of
     the scene passes, starting from the pairs ``failing`` at dt; None if none is found."""
     pairs = contact_pairs(scene)
     bad = [p for p in pairs if p.label in {r["pair"] for r in failing}]
     at = dt
     for _ in range(8):
-        found = [largest_passing_dt(scene, p, at) for p in bad]
+        found = [largest_passing_dt(scene, p, at, simulation_class) for p in bad]
         if not found or any(f is None for f in found):
             return None
         at = _floor_digits(min(found))
-        bad = [p for p in pairs if not passes(measure_pair(scene, p, at), scene.stability)]
+        bad = [p for p in pairs if not passes(measure_pair(scene, p, at, simulation_class), scene.stability)]
         if not bad:
             return at
     return None
@@ -275,9 +275,11 @@ def format_rows(rows: list) -> str:
     return "; ".join(format_row(r) for r in rows)
 
 
-def check_time_step(scene, timestep, *, force: bool = False, log=None) -> list:
+def check_time_step(scene, timestep, *, simulation_class, force: bool = False, log=None) -> list:
     """The start-up check (module docstring) for a :class:`pdem.core.timestep.TimeStepReport`.
 
+    ``simulation_class`` runs the micro-impacts (the Simulation being built passes its own
+    class: this module cannot import it, see :mod:`pdem.engine.impacts`).
     Returns the rows of :func:`impact_check` (empty when the scene has no pair to test).
     Raises :class:`TimeStepError` on a refused step unless ``force``; with ``force`` a refused
     step is reported through ``log`` and run."""
@@ -285,7 +287,7 @@ def check_time_step(scene, timestep, *, force: bool = False, log=None) -> list:
     ratio = dt / timestep.rayleigh if timestep.rayleigh > 0 else 0.0
     # floor: a Hertz impact lasts a few t_Rayleigh, so below MIN_DT_FRACTION x t_Rayleigh it
     # takes thousands of steps; much further down the impact check below exhausts its step
-    # budget (pdem.app.sweep.run_impact) after minutes and the run itself would crawl
+    # budget (pdem.engine.impacts.run_impact) after minutes and the run itself would crawl
     if 0.0 < ratio < MIN_DT_FRACTION:
         raise TimeStepError(
             f"dt = {dt:.3g} s is {ratio:.3g} x the Rayleigh time {timestep.rayleigh:.3g} s, "
@@ -303,8 +305,8 @@ def check_time_step(scene, timestep, *, force: bool = False, log=None) -> list:
                     f"stability.max_dt_ratio = {ceiling:g}: running because of --force")
         else:
             top = _floor_digits(ceiling * timestep.rayleigh)
-            failing = [r for r in impact_check(scene, top) if not r["passed"]]
-            best = top if not failing else suggest_dt(scene, top, failing)
+            failing = [r for r in impact_check(scene, top, simulation_class) if not r["passed"]]
+            best = top if not failing else suggest_dt(scene, top, failing, simulation_class)
             advice = (f"choose dt <= {_fmt_step(best)} (the largest step under the ceiling at "
                       "which every contact pair passes the start-up impact check)"
                       if best is not None else
@@ -313,7 +315,7 @@ def check_time_step(scene, timestep, *, force: bool = False, log=None) -> list:
                 f"dt = {dt:.3g} s is {ratio:.2f} x the Rayleigh time {timestep.rayleigh:.3g} s, "
                 f"above the ceiling stability.max_dt_ratio = {ceiling:g}; {advice}, or {override}",
                 [], best)
-    rows = impact_check(scene, dt)
+    rows = impact_check(scene, dt, simulation_class)
     failing = [r for r in rows if not r["passed"]]
     if not failing:
         return rows
@@ -325,10 +327,10 @@ def check_time_step(scene, timestep, *, force: bool = False, log=None) -> list:
     pairs = {p.label: p for p in contact_pairs(scene)}
     parts = []
     for r in failing:
-        own = largest_passing_dt(scene, pairs[r["pair"]], dt)
+        own = largest_passing_dt(scene, pairs[r["pair"]], dt, simulation_class)
         parts.append(format_row(r) + "; largest step within tolerance "
                      + (_fmt_step(_floor_digits(own)) if own is not None else "none found"))
-    best = suggest_dt(scene, dt, failing)
+    best = suggest_dt(scene, dt, failing, simulation_class)
     advice = (f"use dt <= {_fmt_step(best)} (every pair passes there)" if best is not None
               else "no smaller step was found at which every pair passes")
     raise TimeStepError(
