@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pdem.app.study import StudyCase, pile_geometry, run_study
+from pdem.analysis.piles import pile_geometry
+from pdem.app.study import StudyCase, run_study
 
 ROOT = Path(__file__).resolve().parents[1]
 DENSE_BOX = ROOT / "tests" / "scenes" / "dense_box.toml"
@@ -165,7 +166,7 @@ def test_first_landing_time_matches_the_first_floor_contact():
     at which the embedded pour scene's first wall contact appears in the simulation."""
     from pdem.scene import load_scene
     from pdem.engine.simulation import Simulation
-    from pdem.app.study import first_landing_time
+    from pdem.analysis.piles import first_landing_time
 
     scene = load_scene("pour")
     predicted = first_landing_time(scene)

@@ -311,12 +311,12 @@ def _cmd_run(args, out, comm) -> int:
 def _report_pile(scene, out_dir: Path, say) -> None:
     """Angle of repose of the final frame, per compartment (pdem.analysis.pile via pdem.app.study), in the
     run summary and in pile.json. A state that is not a pile says why instead."""
-    from pdem.app.study import _frame_index, measure_piles
+    from pdem.analysis.piles import frame_index, measure_piles
     h5 = out_dir / "particles.h5"
     if not h5.exists():
         return
     try:
-        result = measure_piles(out_dir, scene, _frame_index(h5))
+        result = measure_piles(out_dir, scene, frame_index(h5))
     except Exception as exc:  # a convenience at the end of a finished run: never fail on it
         say(f"  (angle of repose not measured: {exc})")
         return

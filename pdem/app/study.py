@@ -57,7 +57,8 @@ from typing import Optional
 import numpy as np
 
 from pdem import __version__
-from pdem.analysis.pile import angle_of_repose, write_pile_json
+from pdem.analysis.piles import (final_state_summary, first_landing_time, frame_index, measure_piles,
+                                 nearest_frame, particle_speeds, pile_geometry, read_frame)
 
 __all__ = ["StudyCase", "paper_cases", "run_study", "add_arguments", "main"]
 
@@ -269,8 +270,8 @@ def summarize_case(case: StudyCase, run_dir: Path, log_text: str, rc: int, elaps
             res["estimated_full_seconds"] = full_steps / res["steps_per_second"]
     if res.get("simulated_time"):
         res["wall_per_simulated_second"] = res.get("wall_seconds", math.nan) / res["simulated_time"]
-    res["frames"] = _frame_index(run_dir / "particles.h5")
-    res["final_state"] = fs = _final_state_summary(run_dir / "particles.h5", res["frames"])
+    res["frames"] = frame_index(run_dir / "particles.h5")
+    res["final_state"] = fs = final_state_summary(run_dir / "particles.h5", res["frames"])
     if "p95_speed" in fs:
         # at rest AND supported: free fall is slow at first, so speed alone does not tell
         fs["coordination"] = res.get("coordination_final")
@@ -278,163 +279,6 @@ def summarize_case(case: StudyCase, run_dir: Path, log_text: str, rc: int, elaps
                              and (res.get("coordination_final") or 0.0) >= SETTLED_COORDINATION)
     res["angle_of_repose"] = measure_piles(run_dir, scene, res["frames"])
     return res
-
-
-# ------------------------------------------------------------------------------------------
-# frames
-# ------------------------------------------------------------------------------------------
-
-def _open_h5(path: Path):
-    import h5py
-    try:
-        return h5py.File(path, "r", locking=False)
-    except (TypeError, ValueError):
-        return h5py.File(path, "r")
-
-
-def _frame_index(h5_path: Path) -> list:
-    """``[(group, time, n)]`` of the frames in ``particles.h5``, in step order (empty if none)."""
-    from pdem.io import list_frames
-    if not Path(h5_path).exists():
-        return []
-    with _open_h5(h5_path) as h5:
-        return [(f["group"], f["time"], f["n"]) for f in list_frames(h5)]
-
-
-def read_frame(h5_path: Path, group: str) -> dict:
-    with _open_h5(h5_path) as h5:
-        g = h5[group]
-        d = {k: np.asarray(g[k]) for k in g.keys()}
-        d["time"] = float(g.attrs["time"])
-    return d
-
-
-def _nearest_frame(frames: list, t: float) -> Optional[tuple]:
-    if not frames:
-        return None
-    return min(frames, key=lambda f: abs(f[1] - t))
-
-
-def _speeds(frame: dict) -> np.ndarray:
-    v = frame.get("v")
-    if v is None or len(v) == 0:
-        return np.zeros(0)
-    return np.linalg.norm(v, axis=1)
-
-
-def _final_state_summary(h5_path: Path, frames: list) -> dict:
-    if not frames:
-        return {}
-    fr = read_frame(h5_path, frames[-1][0])
-    s = _speeds(fr)
-    d = {"time": fr["time"], "particles": int(len(fr["position"]))}
-    if len(s):
-        p95 = float(np.percentile(s, 95))
-        d.update(median_speed=float(np.median(s)), p95_speed=p95, max_speed=float(s.max()))
-    return d
-
-
-# ------------------------------------------------------------------------------------------
-# angle of repose
-# ------------------------------------------------------------------------------------------
-
-def first_landing_time(scene) -> Optional[float]:
-    """Earliest time [s] a sphere of an inlet or a generated block can touch the floor.
-
-    Free fall from rest height h (lowest centre of the insertion region above the floor, minus
-    the radius) with initial speed v0 towards the floor: h = v0 t + g t^2 / 2, so
-    t = (sqrt(v0^2 + 2 g h) - v0) / g, plus the inlet's start time. The floor is the plane wall
-    facing up (normal against gravity) with the highest point along the up axis. None without
-    gravity or without such a floor."""
-    g = np.asarray(scene.simulation.gravity, float)
-    g_mag = float(np.linalg.norm(g))
-    if g_mag == 0.0:
-        return None
-    down = g / g_mag
-    floors = [float(-np.dot(w.point, down)) for w in scene.walls
-              if w.kind == "plane" and float(np.dot(w.normal, down)) < -0.999]
-    if not floors:
-        return None
-    floor = max(floors)
-    sources = [(b.region_lo, b.region_hi, b.velocity, 0.0)
-               for b in scene.particles if b.region_lo is not None]
-    sources += [(i.region_lo, i.region_hi, i.velocity, i.start) for i in scene.inlets]
-    times = []
-    for lo, hi, velocity, start in sources:
-        corners = np.array([[a, b, c] for a in (lo[0], hi[0]) for b in (lo[1], hi[1])
-                            for c in (lo[2], hi[2])], float)
-        # centres lie at least one radius inside the region, so the lowest sphere bottom is at
-        # the region's lowest point
-        h = max(float(np.min(-corners @ down)) - floor, 0.0)
-        v0 = float(np.dot(velocity, down))
-        times.append(start + (math.sqrt(max(v0 * v0 + 2.0 * g_mag * h, 0.0)) - v0) / g_mag)
-    return min(times) if times else None
-
-
-def pile_geometry(scene) -> dict:
-    """Long and up axes and the compartments along the long axis, from the scene's walls.
-
-    Up = against gravity; long = the longer horizontal extent of the domain. The box ends are
-    the plane walls whose normal is along the long axis; a rectangle wall lying in a plane
-    normal to the long axis (a baffle) splits the box into compartments. For the sandpile:
-    x in [0, 0.2] (left of the baffle, where the feed falls) and [0.2, 0.3]."""
-    g = np.asarray(scene.simulation.gravity, float)
-    up = int(np.argmax(np.abs(g))) if np.any(g) else 2
-    lo, hi = np.asarray(scene.domain.lo, float), np.asarray(scene.domain.hi, float)
-    horiz = [k for k in range(3) if k != up]
-    long_axis = max(horiz, key=lambda k: (hi[k] - lo[k], -k))
-    ends, splits = [], []
-    for w in scene.walls:
-        if w.kind == "plane":
-            n = np.asarray(w.normal, float)
-            if abs(abs(n[long_axis]) - 1.0) < 1e-9:
-                ends.append(float(w.point[long_axis]))
-        elif w.kind == "rectangle":
-            e1, e2 = np.asarray(w.edge1, float), np.asarray(w.edge2, float)
-            if abs(e1[long_axis]) < 1e-12 and abs(e2[long_axis]) < 1e-12:
-                splits.append((float(w.corner[long_axis]), w.name or "plate"))
-    a = min(ends) if ends else float(lo[long_axis])
-    b = max(ends) if len(ends) > 1 else float(hi[long_axis])
-    cuts = sorted(s for s in splits if a < s[0] < b)
-    edges = [a] + [c[0] for c in cuts] + [b]
-    comps = []
-    for i in range(len(edges) - 1):
-        if cuts:
-            name = cuts[0][1]
-            where = f"left of the {name}" if i == 0 else (
-                f"right of the {name}" if len(cuts) == 1 else f"compartment {i + 1}")
-            key = "left" if i == 0 and len(cuts) == 1 else ("right" if len(cuts) == 1 else f"c{i + 1}")
-        else:
-            where, key = "whole box", "box"
-        comps.append({"key": key, "name": where, "bounds": (edges[i], edges[i + 1])})
-    return {"long_axis": long_axis, "up_axis": up, "compartments": comps}
-
-
-def measure_piles(run_dir: Path, scene, frames: list) -> dict:
-    """Angle of repose of the last frame in every compartment; writes ``pile-<key>.json``."""
-    if scene is None or not frames:
-        return {"error": "no frames" if scene is not None else "scene not loaded"}
-    geo = pile_geometry(scene)
-    fr = read_frame(run_dir / "particles.h5", frames[-1][0])
-    out = {"time": fr["time"], "long_axis": geo["long_axis"], "up_axis": geo["up_axis"],
-           "compartments": {}}
-    for comp in geo["compartments"]:
-        entry = {"name": comp["name"], "bounds": list(comp["bounds"])}
-        try:
-            m = angle_of_repose(fr["position"], fr["radius"], geo["long_axis"], geo["up_axis"],
-                                bounds=comp["bounds"])
-            path = write_pile_json(run_dir / f"pile-{comp['key']}.json", m)
-            entry.update(left_angle_deg=m.left_angle_deg, right_angle_deg=m.right_angle_deg,
-                         mean_angle_deg=m.mean_angle_deg, peak_position=m.peak_position,
-                         peak_height=m.peak_height, n_particles=m.n_particles,
-                         left_stderr_deg=m.left.angle_stderr_deg if m.left else None,
-                         right_stderr_deg=m.right.angle_stderr_deg if m.right else None,
-                         notes=m.notes, json=str(path.name))
-            entry["_measurement"] = m
-        except ValueError as exc:
-            entry["error"] = str(exc)
-        out["compartments"][comp["key"]] = entry
-    return out
 
 
 # ------------------------------------------------------------------------------------------
@@ -492,7 +336,7 @@ def render_snapshot(path: Path, panels: list, scene, title: str, vmax: Optional[
         pw = 9.0
         fig = _figure(pw, (pw * aspect + 0.6) * n + 1.4)
         axes = fig.subplots(n, 1, squeeze=False)[:, 0]
-    speeds = [_speeds(f) for _, f, _, _ in panels if f is not None]
+    speeds = [particle_speeds(f) for _, f, _, _ in panels if f is not None]
     if vmax is None:
         allv = np.concatenate(speeds) if speeds else np.zeros(1)
         vmax = max(float(np.percentile(allv, 99)) if allv.size else 0.0, 1e-3)
@@ -507,7 +351,7 @@ def render_snapshot(path: Path, panels: list, scene, title: str, vmax: Optional[
             ax.text(0.5, 0.5, msg or "no frame", transform=ax.transAxes, ha="center", va="center")
             ax.set_title(label, fontsize=9)
             continue
-        p, r, s = fr["position"], fr["radius"], _speeds(fr)
+        p, r, s = fr["position"], fr["radius"], particle_speeds(fr)
         order = np.argsort(-p[:, depth], kind="stable")
         coll = EllipseCollection(2 * r[order], 2 * r[order], np.zeros(len(order)), units="xy",
                                  offsets=np.stack([p[order, la], p[order, ua]], 1),
@@ -581,7 +425,7 @@ def run_study(out_dir: Path, duration: Optional[float] = None, ranks: int = 1, c
         for t in targets:
             panels = []
             for r in results:
-                fr_info = _nearest_frame(r["frames"], t)
+                fr_info = nearest_frame(r["frames"], t)
                 if fr_info is None or (r.get("simulated_time", 0) < t - 0.5 * scene.output.interval):
                     msg = (f"stopped at t = {r.get('simulated_time', 0):.3f} s ({r['status']})"
                            if r["status"] != "completed" else "not simulated this far")

@@ -425,13 +425,11 @@ def mpiexec_path() -> str:
 
 def _last_frame(out_dir: Path):
     """``(position, radius)`` of the frame with the highest step in ``out_dir/particles.h5``."""
-    import h5py
-
-    from pdem.io import list_frames
+    from pdem.io import list_frames, open_h5
     path = out_dir / "particles.h5"
     if not path.is_file():
         return None
-    with h5py.File(path, "r") as h5:
+    with open_h5(path) as h5:
         frames = list_frames(h5)
         if not frames:
             return None

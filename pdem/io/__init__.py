@@ -5,6 +5,7 @@ All writers take plain numpy arrays; nothing here imports MPI. Rank-0 (or a
 gather step in the simulation) is expected to call them.
 """
 
+from pdem.io._common import open_h5
 from pdem.io.checkpoint import (
     LAYOUT_VERSION,
     Checkpoint,
@@ -25,6 +26,7 @@ from pdem.io.vtu import (
 from pdem.io.xdmf import EMPTY_FRAME_TREATMENT, XdmfParticleWriter, list_frames, xdmf_number_type
 
 __all__ = [
+    "open_h5",
     "XdmfParticleWriter",
     "xdmf_number_type",
     "list_frames",

@@ -67,3 +67,13 @@ def check_fields(fields: dict) -> tuple[int, dict[str, np.ndarray]]:
             )
         out[name] = a
     return n, out
+
+
+def open_h5(path, mode: str = "r"):
+    """Open an HDF5 file with file locking disabled where the HDF5 build supports it."""
+    import h5py
+
+    try:
+        return h5py.File(path, mode, locking=False)
+    except (TypeError, ValueError):  # old h5py / HDF5 without the locking option
+        return h5py.File(path, mode)

@@ -44,7 +44,7 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from pdem.io._common import atomic_write_text, check_fields
+from pdem.io._common import atomic_write_text, check_fields, open_h5
 
 __all__ = ["XdmfParticleWriter", "xdmf_number_type", "EMPTY_FRAME_TREATMENT", "list_frames"]
 
@@ -90,16 +90,6 @@ def _attribute_type(shape: tuple[int, ...]) -> str:
     return {1: "Scalar", 3: "Vector", 6: "Tensor6", 9: "Tensor"}.get(k, "Matrix")
 
 
-def _open_h5(path: Path, mode: str):
-    """Open an HDF5 file with file locking disabled where the HDF5 build supports it."""
-    import h5py
-
-    try:
-        return h5py.File(path, mode, locking=False)
-    except (TypeError, ValueError):  # old h5py / HDF5 without the locking option
-        return h5py.File(path, mode)
-
-
 def list_frames(source) -> list[dict]:
     """The frames of a ``particles.h5`` in step order: ``[{"step", "time", "n", "group"}, ...]``.
 
@@ -111,7 +101,7 @@ def list_frames(source) -> list[dict]:
     an empty list. Every reader of frames (restart, study, sweep, CLI) orders them through this.
     """
     if isinstance(source, (str, Path)):
-        with _open_h5(Path(source), "r") as h5:
+        with open_h5(Path(source), "r") as h5:
             return list_frames(h5)
     frames = source.get("frames")
     if frames is None:
@@ -191,7 +181,7 @@ class XdmfParticleWriter:
         time = float(time)
         n, arrays = check_fields(fields)
         group = f"/frames/{step:06d}"
-        with _open_h5(self.h5_path, "a") as h5:
+        with open_h5(self.h5_path, "a") as h5:
             if group in h5:
                 del h5[group]
             # creation order kept, so that a restart re-reads the fields in the order written
@@ -229,7 +219,7 @@ class XdmfParticleWriter:
     def _load_existing(self, t_cut: float) -> None:
         """Read frame metadata from an existing HDF5 file, dropping frames with time >= ``t_cut``."""
         kept = []
-        with _open_h5(self.h5_path, "a") as h5:
+        with open_h5(self.h5_path, "a") as h5:
             for fr in list_frames(h5):
                 g = h5[fr["group"]]
                 if not fr["time"] < t_cut:
