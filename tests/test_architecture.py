@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -91,3 +93,109 @@ def test_no_dead_definitions():
     dead = [f"{p.relative_to(ROOT)}: {name}" for p, name in defined
             if name not in used and not (name.startswith("__") and name.endswith("__"))]
     assert not dead, dead
+
+
+# Layers of pdem, lowest first; a module may import its own layer and the layers below.
+# pdem.io is a leaf beside them: it imports nothing else of pdem, and anything may import it.
+LAYERS = ["core", "scene", "model", "engine", "analysis", "app"]
+
+
+def _pdem_import_graph():
+    """{module: {imported pdem module, ...}} over every module of pdem (lazy imports inside
+    functions included: a cycle through them is still a cycle), resolved to modules (an
+    ``from pdem.x import name`` of a submodule counts as that submodule)."""
+    modules = {}
+    for path in (ROOT / "pdem").rglob("*.py"):
+        parts = path.relative_to(ROOT).with_suffix("").parts
+        name = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+        modules[name] = path
+    graph = {}
+    for name, path in modules.items():
+        deps = set()
+        for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                targets = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+            else:
+                continue
+            deps.update(t for t in targets if t in modules and t != name)
+        graph[name] = deps
+    return graph
+
+
+def _layer(module: str):
+    """The layer (subpackage) of a pdem module; None for pdem itself and pdem.__main__."""
+    if module in ("pdem", "pdem.__main__"):
+        return None
+    return module.split(".")[1]
+
+
+def test_layers_depend_downwards_only():
+    """core <- scene <- model <- engine <- analysis <- app; io imports no other pdem layer;
+    only ``python -m pdem`` (pdem.__main__) imports the app layer from outside it."""
+    bad = []
+    for module, deps in _pdem_import_graph().items():
+        mine = _layer(module)
+        for dep in deps:
+            theirs = _layer(dep)
+            if theirs is None or theirs == mine:
+                continue
+            if mine == "io":
+                bad.append(f"{module} -> {dep} (pdem.io is a leaf)")
+            elif theirs == "io":
+                continue
+            elif mine is None:
+                if module != "pdem.__main__" or theirs != "app":
+                    bad.append(f"{module} -> {dep}")
+            elif theirs not in LAYERS or mine not in LAYERS:
+                bad.append(f"{module} -> {dep} (unknown layer)")
+            elif LAYERS.index(theirs) > LAYERS.index(mine):
+                bad.append(f"{module} -> {dep} (upward: {mine} imports {theirs})")
+    assert not bad, bad
+
+
+def test_no_import_cycles():
+    """No module of pdem reaches itself through its imports (lazy ones included)."""
+    graph = _pdem_import_graph()
+    state, cycles = {}, []
+
+    def visit(node, stack):
+        state[node] = "open"
+        stack.append(node)
+        for dep in sorted(graph[node]):
+            if state.get(dep) == "open":
+                cycles.append(stack[stack.index(dep):] + [dep])
+            elif dep not in state:
+                visit(dep, stack)
+        stack.pop()
+        state[node] = "done"
+
+    for node in sorted(graph):
+        if node not in state:
+            visit(node, [])
+    assert not cycles, [" -> ".join(c) for c in cycles]
+
+
+def test_layer_checks_catch_violations(monkeypatch):
+    """The two checks above fail on an upward import and on a cycle (so they can fail)."""
+    real = _pdem_import_graph()
+    fake = {k: set(v) for k, v in real.items()}
+    fake["pdem.core.materials"].add("pdem.app.cli")
+    monkeypatch.setattr(sys.modules[__name__], "_pdem_import_graph", lambda: fake)
+    with pytest.raises(AssertionError, match="upward"):
+        test_layers_depend_downwards_only()
+    with pytest.raises(AssertionError, match="pdem.core.materials"):
+        test_no_import_cycles()
+
+
+def test_modules_stay_small():
+    """No module of pdem, decomposition or scripts is over 500 lines unless its docstring says
+    why (``Longer than 500 lines because ...``)."""
+    long = []
+    for d in ("pdem", "decomposition", "scripts"):
+        for path in (ROOT / d).rglob("*.py"):
+            text = path.read_text()
+            if text.count("\n") > 500 and "Longer than 500 lines because" not in text[:4000]:
+                long.append(f"{path.relative_to(ROOT)} ({text.count(chr(10))} lines)")
+    assert not long, long
