@@ -40,6 +40,7 @@ from pdem.core.neighbor import (build_adjacency, build_pair_list, count_history_
 from pdem.core.timestep import choose_time_step
 from pdem.core.walls import (WALL_PLANE, WallSet, build_wall_list, check_regions_in_front,
                     describe_wall, lowest_centre_level, rectangle_crossing)
+from pdem.scene import source_text
 
 DIAGNOSTIC_COLUMNS = ["step", "time", "particles", "contacts", "wall_contacts",
                       "max_kinetic_energy", "max_kinetic_energy_id", "total_kinetic_energy",
@@ -898,7 +899,7 @@ def run_simulation(sim: Simulation, n_steps: int, out_dir: Path | None, *, log=p
             if walls:
                 write_walls_vtu(out_dir / "walls.vtu", walls, scene.domain.lo, scene.domain.hi)
     ckpt_path = out_dir / "checkpoint.h5" if (out_dir is not None and checkpoints) else None
-    ckpt_text = scene_toml_text(scene) if ckpt_path is not None and root else ""
+    ckpt_text = source_text(scene) if ckpt_path is not None and root else ""
     t_start = time.perf_counter()
     last_print = t_start
     last_row = None
@@ -1062,18 +1063,6 @@ def frame_fields(sim: Simulation, extra: tuple = ()) -> dict | None:
     return data
 
 
-def scene_toml_text(scene) -> str:
-    """The TOML text a scene was read from (the file, or the embedded scene); "" if unknown."""
-    from pdem.scene import embedded_scene_text
-    src = str(scene.source)
-    try:
-        if src.startswith("<embedded ") and src.endswith(">"):
-            return embedded_scene_text(src[len("<embedded "):-1])
-        return Path(src).read_text(encoding="utf-8")
-    except Exception:  # noqa: BLE001 - a scene parsed from a string, a file gone since
-        return ""
-
-
 def checkpoint_state(sim: Simulation) -> dict | None:
     """``global_state()`` merged with ``restart_metadata()`` on rank 0 (None elsewhere;
     collective): exactly what ``Simulation(restart=...)`` takes."""
@@ -1095,7 +1084,7 @@ def write_checkpoint_collective(sim: Simulation, path: Path, scene_text: str | N
     if state is not None:
         try:
             write_checkpoint(path, state, scene_toml=scene_text if scene_text is not None
-                             else scene_toml_text(sim.scene),
+                             else source_text(sim.scene),
                              scene_resolved=resolved_scene(sim.scene), scene_name=sim.scene.name,
                              scene_source=str(sim.scene.source), pdem_version=__version__,
                              ranks=sim.comm.size)

@@ -1,7 +1,211 @@
 """The scene: pdem's TOML input format, parsed and validated into frozen dataclasses.
 
-``load_scene(path or embedded name) -> Scene``; ``parse_scene(text)`` for text in memory.
-Everything downstream of parsing works on the resolved :class:`pdem.model.Model`.
+Every input error is raised here as :class:`SceneError`, naming the file, the key and what is
+allowed, so that the rest of pdem can trust what it is given. Everything downstream of parsing
+works on the resolved :class:`pdem.model.Model`.
+
+The dataclasses (:mod:`pdem.scene.types`) are the contract between the parser and the
+simulation: keep their field names and meanings.
+
+Modules: ``types`` (dataclasses, model names, numeric bounds), ``reader`` (typed, range-checked
+access to the TOML document), ``parse_physics`` / ``parse_bodies`` / ``parse_run`` (one parser
+per section), ``parse`` (``parse_scene``), ``load`` (embedded scenes, ``load_scene``,
+``source_text``), ``writer`` (``dump_toml``, the one TOML writer).
+
+Public functions
+----------------
+``load_scene(source) -> Scene``
+    ``source`` is a path to a TOML file or the name of an embedded scene (``pdem/scene/embedded/NAME.toml``).
+    An existing file wins over an embedded scene of the same name.
+``parse_scene(text, source="<string>", name="scene") -> Scene``
+    The same from TOML text (``source`` is what error messages name).
+``list_embedded_scenes() -> list[tuple[str, str]]``
+    ``(name, description)`` of every embedded scene, sorted by name.
+``embedded_scene_text(name) -> str``
+    The TOML text of an embedded scene.
+``source_text(scene) -> str``
+    The TOML text a scene was read from (its file or embedded scene); "" if unknown.
+
+Scene file format (units SI)
+----------------------------
+A scene's one-line description is its first line if that is a ``# ...`` comment (the ``#`` and
+surrounding blanks stripped); it is stored in ``Scene.description``.
+
+Sections and keys ("required" = no default; every other key may be left out):
+
+``[simulation]`` (required)
+    ``dt``                a positive number [s] or ``"auto"`` (default ``"auto"`` -> ``None``)
+    ``dt_fraction``       in (0, 1], fraction of the smallest time-step limit used when dt is
+                          auto (default 0.2, EDEM's advice for dense packings)
+    ``duration``          > 0 [s], required
+    ``gravity``           3-vector [m/s^2] (default ``[0, 0, -9.81]``)
+    ``max_impact_speed``  > 0 [m/s] (default 3.0)
+``[domain]`` (required): ``lo``, ``hi``, 3-vectors [m], lo < hi on every axis. An open box:
+    particles that leave it are removed and counted.
+``[contact]`` (optional as a whole)
+    ``normal``      ``"hertz"`` | ``"linear"`` (default ``"hertz"``)
+    ``damping``     ``"restitution"`` | ``"paper"`` | ``"none"`` (default ``"restitution"``)
+    ``tangential``  ``"mindlin"`` | ``"none"`` (default ``"mindlin"``)
+    ``rolling``     ``"none"`` (default) | ``"constant_torque"`` (Zhou et al. 1999, model A) |
+                    ``"epsd"`` (elastic-plastic spring-dashpot, Ai et al. 2011); the per-pair
+                    coefficient is ``[[interactions]] rolling_friction`` (dimensionless:
+                    the limiting torque is rolling_friction x R* x Fn)
+    ``rolling_damping`` in [0, 1]: viscous damping ratio of the epsd rolling dashpot (default
+                    0.3, Ai et al. 2011); only with ``rolling = "epsd"``
+    ``stiffness_reduction``  >= 1: E and G of every material are divided by it (default 1)
+    ``linear_stiffness`` > 0 [N/m] or ``collision_duration`` > 0 [s]: with ``normal = "linear"``
+                    exactly one of the two is required; with ``"hertz"`` neither is allowed.
+``[materials.NAME]`` (at least one): ``density`` > 0 [kg/m^3], ``youngs_modulus`` > 0 [Pa],
+    ``poisson_ratio`` in [0, 0.5), all required; ``shear_modulus`` > 0 [Pa] (default
+    E / (2 (1 + poisson_ratio))). Declaration order gives the material index.
+``[[interactions]]``: ``materials`` = two material names (stored sorted), ``restitution`` in
+    [0, 1], ``friction`` >= 0, both required; ``rolling_friction`` >= 0 (default 0). Every pair
+    that can touch needs exactly one entry: each pair of particle materials present (including a
+    material with itself, unless the scene holds a single particle of it) and each (particle
+    material, wall material) pair. Entries for pairs that cannot touch are allowed; a pair listed
+    twice is an error.
+``[[walls]]`` (optional): ``kind`` = ``"plane"`` | ``"rectangle"``, ``material`` (required),
+    ``name`` (default "").
+    plane: ``point`` (required), ``normal`` (required, non-zero, stored normalised, pointing to
+    the particle side). rectangle (a finite two-sided plate): ``corner``, ``edge1``, ``edge2``
+    (required; edges non-zero and perpendicular to within 1e-9 relative).
+``[[particles]]`` (at least one block, or none when the scene has an ``[[inlets]]`` entry),
+    ``material`` and ``radius`` > 0 [m] required, then either
+    explicit: ``positions`` = list of 3-vectors (centres strictly inside the domain), optional
+    ``velocities`` / ``angular_velocities`` [m/s, rad/s] of the same length (default zero); or
+    generated: ``count`` >= 1, ``arrangement`` = ``"random"`` | ``"lattice"``, ``region`` =
+    ``{ lo = [...], hi = [...] }`` inside the domain with lo < hi, ``seed`` >= 0 (default 0),
+    ``velocity`` 3-vector for every particle of the block (default zero). Placement: see
+    :mod:`pdem.engine.generate`.
+``[[inlets]]`` (optional): pour insertion (see :mod:`pdem.engine.insertion`). ``material``, ``radius`` >
+    0 [m], ``count`` >= 1 (particles to insert in total), ``rate`` > 0 [particles/s] and
+    ``region = { lo = [...], hi = [...] }`` (inside the domain, lo < hi, at least one diameter
+    on every axis) required; ``velocity`` 3-vector [m/s] (default zero), ``seed`` >= 0 (default
+    0), ``start`` >= 0 [s] (default 0), ``interval`` > 0 [s] between insertion batches (default
+    ``None``: the time the rate needs to fill half the region's capacity, see
+    :func:`pdem.engine.insertion.default_interval`). Inlet materials count as particle materials for
+    the [[interactions]] rule below.
+``[output]`` (required): ``interval`` > 0 [s] required; ``diagnostics_every`` >= 1 [steps]
+    (default 100); ``progress_every`` > 0 [wall s] (default 2.0); ``formats`` = non-empty array
+    of distinct ``"xdmf"`` (XDMF 3 + HDF5: particles.xmf / particles.h5) and ``"vtu"`` (one VTU
+    per frame + particles.pvd) (default ``["xdmf"]``); ``extra_fields`` = array of distinct
+    ``"f"`` (force [N]) and ``"rank"`` (owning MPI rank) written with every frame besides id,
+    type, radius, mass, v, omega (default ``[]``); ``checkpoint_interval`` > 0 [s] of simulated
+    time between checkpoints (default: none; a checkpoint is still written at the end of every
+    run and when the run is interrupted).
+``[neighbor]`` (optional): ``skin`` > 0 [m] (default ``None``: 0.3 x largest radius).
+``[decomposition]`` (optional): ``axis`` = ``"auto"`` | ``"x"`` | ``"y"`` | ``"z"`` (default
+    auto); ``imbalance_threshold`` > 1 (default 1.1).
+``[stability]`` (optional): ``max_overlap_ratio`` in (0, 1) (default 0.05); ``energy_growth`` > 0
+(default 0.05): the run stops when kinetic plus gravitational energy rises above its initial value
+by this fraction of the releasable energy (kinetic energy plus m |g| times the height above the
+lowest level each particle can reach, at the start plus what inlets supply; see
+``Simulation.check_energy``), since contacts only dissipate.
+``max_restitution_error`` > 0 (default 0.1): every simulation (``pdem run``, library, sweep)
+first simulates, with the run's dt, one head-on impact at max_impact_speed of every pair that
+can touch (each pair of particle kinds, each particle kind on each wall material;
+pdem.engine.startcheck) and refuses the step (SceneError, exit 2, unless ``--force`` /
+``Simulation(..., force=True)``) when a measured restitution is off by more than this fraction
+of the contact model's, naming the pair and the largest step that passes.
+``max_energy_gain`` > 0 (default 0.001): the same check refuses a step at which such an impact
+leaves with more kinetic energy than it brought, by more than this fraction of it (a passive
+contact only dissipates).
+``max_dt_ratio`` > 0 (default 3.0): the same check first refuses a time step above this many
+Rayleigh times (unless ``--force``).
+
+Errors are ``SceneError`` with messages of the form
+``FILE: KEY.PATH = VALUE: what is allowed``, e.g.
+``scene.toml: materials.alumina.poisson_ratio = 0.7: must be in [0, 0.5)``. Array-of-table
+entries are named zero-based in declaration order (``particles[1]`` is the second block).
+Numbers may be TOML integers or floats (not booleans, not nan/inf); integer keys (``count``,
+``seed``, ``diagnostics_every``) must be TOML integers. Every number is also bounded above (and
+where needed below) by the ``MAX_*`` / ``MIN_*`` constants of :mod:`pdem.scene.types`
+(lengths 1e6 m, speeds 1e3 m/s, times 1e6 s, moduli [1e3, 1e13] Pa, densities [1, 1e5] kg/m^3,
+radii >= 1e-7 m, stiffness reduction <= 1e6, dt <= 1 s, dt_fraction >= 1e-3, counts <= 1e8,
+...), the range in which pdem's arithmetic stays finite; the message states the range.
 """
-from pdem.scene.format import *  # noqa: F401,F403
-from pdem.scene.format import __all__  # noqa: F401
+from pdem.scene.load import (embedded_scene_text, list_embedded_scenes, load_scene,
+                             source_text)
+from pdem.scene.parse import parse_scene
+from pdem.scene.types import (
+    SceneError,
+    SimulationSettings,
+    Domain,
+    ContactSettings,
+    Material,
+    Interaction,
+    Wall,
+    ParticleBlock,
+    Inlet,
+    OutputSettings,
+    NeighborSettings,
+    DecompositionSettings,
+    StabilitySettings,
+    Scene,
+    OUTPUT_FORMATS,
+    EXTRA_FIELDS,
+    NORMAL_MODELS,
+    DAMPING_MODELS,
+    TANGENTIAL_MODELS,
+    ROLLING_MODELS,
+    WALL_KINDS,
+    ARRANGEMENTS,
+    DECOMPOSITION_AXES,
+    MAX_LENGTH,
+    MAX_SPEED,
+    MAX_SPIN,
+    MAX_GRAVITY,
+    MAX_TIME,
+    MAX_WALL_TIME,
+    MIN_RADIUS,
+    MAX_STIFFNESS_REDUCTION,
+    MAX_COUNT,
+    MAX_SEED,
+    MAX_COEFFICIENT,
+    MAX_ENERGY_GROWTH,
+    MIN_DT_FRACTION,
+)
+
+__all__ = [
+    "SceneError",
+    "SimulationSettings",
+    "Domain",
+    "ContactSettings",
+    "Material",
+    "Interaction",
+    "Wall",
+    "ParticleBlock",
+    "Inlet",
+    "OutputSettings",
+    "NeighborSettings",
+    "DecompositionSettings",
+    "StabilitySettings",
+    "Scene",
+    "parse_scene",
+    "list_embedded_scenes",
+    "embedded_scene_text",
+    "load_scene",
+    "source_text",
+    "OUTPUT_FORMATS",
+    "EXTRA_FIELDS",
+    "NORMAL_MODELS",
+    "DAMPING_MODELS",
+    "TANGENTIAL_MODELS",
+    "ROLLING_MODELS",
+    "WALL_KINDS",
+    "ARRANGEMENTS",
+    "DECOMPOSITION_AXES",
+    "MAX_LENGTH",
+    "MAX_SPEED",
+    "MAX_SPIN",
+    "MAX_GRAVITY",
+    "MAX_TIME",
+    "MAX_WALL_TIME",
+    "MIN_RADIUS",
+    "MAX_STIFFNESS_REDUCTION",
+    "MAX_COUNT",
+    "MAX_SEED",
+    "MAX_COEFFICIENT",
+    "MAX_ENERGY_GROWTH",
+    "MIN_DT_FRACTION",
+]

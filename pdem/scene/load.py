@@ -1,0 +1,67 @@
+"""Embedded scenes (``pdem/scene/embedded/NAME.toml``) and loading a scene from a file or an
+embedded name; :func:`source_text`, the TOML text a scene was read from."""
+from __future__ import annotations
+
+import os
+from importlib import resources
+from pathlib import Path
+
+from pdem.scene.parse import _description, parse_scene
+from pdem.scene.types import Scene, SceneError
+
+
+def _scene_dir():
+    return resources.files("pdem.scene.embedded")
+
+
+def _embedded_names() -> list:
+    return sorted(p.name[:-5] for p in _scene_dir().iterdir()
+                  if p.name.endswith(".toml") and p.is_file())
+
+
+def list_embedded_scenes() -> list:
+    """``[(name, description), ...]`` of the embedded scenes, sorted by name.
+
+    The description is the scene file's first line when it is a ``# ...`` comment.
+    """
+    return [(n, _description(embedded_scene_text(n))) for n in _embedded_names()]
+
+
+def embedded_scene_text(name: str) -> str:
+    """The TOML text of embedded scene ``name`` (``pdem/scene/embedded/NAME.toml``)."""
+    names = _embedded_names()
+    if name not in names:
+        raise SceneError(f"<embedded {name}>: no embedded scene of that name; embedded scenes: "
+                         + ", ".join(names))
+    return (_scene_dir() / f"{name}.toml").read_text(encoding="utf-8")
+
+
+def load_scene(source: str) -> Scene:
+    """Load and validate a scene from a TOML file path or an embedded scene name."""
+    source = os.fspath(source)
+    path = Path(source)
+    if path.is_file():
+        try:
+            text = path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as err:
+            raise SceneError(f"{source}: cannot read scene file: {err}") from None
+        return parse_scene(text, source=source, name=path.stem)
+    if path.exists():
+        raise SceneError(f"{source}: not a file; give a scene TOML file or an embedded scene name")
+    names = _embedded_names()
+    if source in names:
+        return parse_scene(embedded_scene_text(source), source=f"<embedded {source}>",
+                           name=source)
+    raise SceneError(f"{source}: no such scene file, and no embedded scene of that name; "
+                     "embedded scenes: " + ", ".join(names))
+
+
+def source_text(scene: Scene) -> str:
+    """The TOML text a scene was read from (the file, or the embedded scene); "" if unknown."""
+    src = str(scene.source)
+    try:
+        if src.startswith("<embedded ") and src.endswith(">"):
+            return embedded_scene_text(src[len("<embedded "):-1])
+        return Path(src).read_text(encoding="utf-8")
+    except Exception:  # noqa: BLE001 - a scene parsed from a string, a file gone since
+        return ""

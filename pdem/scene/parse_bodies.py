@@ -1,0 +1,228 @@
+"""Parsers of what the domain holds: ``[[walls]]``, ``[[particles]]`` (and their
+``region``), ``[[inlets]]``, and the check that every material pair that can touch has an
+``[[interactions]]`` entry (format: the :mod:`pdem.scene` docstring)."""
+from __future__ import annotations
+
+import math
+from typing import Tuple
+
+from pdem.scene.reader import _SEED, _Reader, _count, _fmt, _interval
+from pdem.scene.types import (ARRANGEMENTS, MAX_COUNT, MAX_LENGTH, MAX_SPEED, MAX_SPIN,
+                              MAX_TIME, MIN_RADIUS, WALL_KINDS, Domain, Inlet, Interaction,
+                              ParticleBlock, Vec3, Wall)
+
+_PLANE_KEYS = ("kind", "point", "normal", "material", "name")
+_RECTANGLE_KEYS = ("kind", "corner", "edge1", "edge2", "material", "name")
+_EXPLICIT_KEYS = ("material", "radius", "positions", "velocities", "angular_velocities")
+_GENERATED_KEYS = ("material", "radius", "count", "arrangement", "region", "seed", "velocity")
+_REGION_KEYS = ("lo", "hi")
+_INLET_KEYS = ("material", "radius", "count", "rate", "region", "velocity", "seed", "start",
+               "interval")
+
+_PERPENDICULAR_TOL = 1e-9
+
+
+def _norm(v: Vec3) -> float:
+    return math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+
+
+def _dot(a: Vec3, b: Vec3) -> float:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _material_ref(r: _Reader, table: dict, path: str, names: Tuple[str, ...]) -> str:
+    name = r.string(table, "material", path)
+    if name not in names:
+        raise r.fail(path, "material not defined; defined materials: "
+                     + ", ".join(_fmt(n) for n in names), name)
+    return name
+
+
+def _parse_walls(r: _Reader, doc: dict, names: Tuple[str, ...]) -> Tuple[Wall, ...]:
+    entries = r.table_array(doc, "walls", required=False)
+    out = []
+    for i, t in enumerate(entries):
+        path = f"walls[{i}]"
+        kind = r.choice(t, "kind", f"{path}.kind", WALL_KINDS)
+        r.check_keys(t, path, _PLANE_KEYS if kind == "plane" else _RECTANGLE_KEYS,
+                     what=f'a [[walls]] table of kind = "{kind}"')
+        material = _material_ref(r, t, f"{path}.material", names)
+        name = r.string(t, "name", f"{path}.name", "")
+        if kind == "plane":
+            point = r.vec3(t, "point", f"{path}.point")
+            normal = r.vec3(t, "normal", f"{path}.normal")
+            length = _norm(normal)
+            if not length > 0.0:
+                raise r.fail(f"{path}.normal", "must have non-zero length", t["normal"])
+            unit = tuple(c / length for c in normal)
+            out.append(Wall(kind=kind, material=material, point=point, normal=unit,  # type: ignore
+                            name=name))
+        else:
+            corner = r.vec3(t, "corner", f"{path}.corner")
+            e1 = r.vec3(t, "edge1", f"{path}.edge1")
+            e2 = r.vec3(t, "edge2", f"{path}.edge2")
+            for key, e in (("edge1", e1), ("edge2", e2)):
+                if not _norm(e) > 0.0:
+                    raise r.fail(f"{path}.{key}", "must have non-zero length", t[key])
+            cos = abs(_dot(e1, e2)) / (_norm(e1) * _norm(e2))
+            if cos > _PERPENDICULAR_TOL:
+                raise r.fail(f"{path}.edge2", f"must be perpendicular to edge1 = "
+                             f"{_fmt(t['edge1'])} (|cos angle| = {cos:.3g} > "
+                             f"{_PERPENDICULAR_TOL:g})", t["edge2"])
+            out.append(Wall(kind=kind, material=material, corner=corner, edge1=e1, edge2=e2,
+                            name=name))
+    return tuple(out)
+
+
+def _inside(p: Vec3, domain: Domain) -> bool:
+    return all(lo < x < hi for x, lo, hi in zip(p, domain.lo, domain.hi))
+
+
+def _parse_particles(r: _Reader, doc: dict, names: Tuple[str, ...],
+                     domain: Domain, required: bool = True) -> Tuple[ParticleBlock, ...]:
+    entries = r.table_array(doc, "particles", required=required)
+    dom = f"domain lo = {_fmt(list(domain.lo))}, hi = {_fmt(list(domain.hi))}"
+    out = []
+    for i, t in enumerate(entries):
+        path = f"particles[{i}]"
+        explicit = "positions" in t
+        generated = any(k in t for k in ("count", "arrangement", "region"))
+        if explicit and generated:
+            extra = [k for k in ("count", "arrangement", "region") if k in t]
+            raise r.fail(path, "a block is either explicit (positions = [...]) or generated "
+                               "(count, arrangement, region), not both; it has positions and "
+                               + ", ".join(extra))
+        if not explicit and not generated:
+            raise r.fail(path, "needs either positions = [[x, y, z], ...] (explicit particles) "
+                               "or count, arrangement and region (a generated block)")
+        if explicit:
+            r.check_keys(t, path, _EXPLICIT_KEYS, what="an explicit [[particles]] block")
+        else:
+            r.check_keys(t, path, _GENERATED_KEYS, what="a generated [[particles]] block")
+        material = _material_ref(r, t, f"{path}.material", names)
+        radius = r.number(t, "radius", f"{path}.radius",
+                          check=_interval(MIN_RADIUS, MAX_LENGTH, True, True), unit="m")
+        if explicit:
+            positions = r.vec3_list(t, "positions", f"{path}.positions")
+            for j, p in enumerate(positions):
+                if not _inside(p, domain):
+                    raise r.fail(f"{path}.positions[{j}]",
+                                 f"particle centre must lie strictly inside the {dom}", list(p))
+            vel = {}
+            for key, limit, unit in (("velocities", MAX_SPEED, "m/s"),
+                                     ("angular_velocities", MAX_SPIN, "rad/s")):
+                v = r.vec3_list(t, key, f"{path}.{key}", None, limit, unit)
+                if v is not None and len(v) != len(positions):
+                    raise r.fail(f"{path}.{key}", f"has {len(v)} entries; must have one per "
+                                 f"position ({len(positions)})")
+                vel[key] = v
+            out.append(ParticleBlock(material=material, radius=radius, positions=positions,
+                                     velocities=vel["velocities"],
+                                     angular_velocities=vel["angular_velocities"]))
+            continue
+        count = r.integer(t, "count", f"{path}.count", check=_count(MAX_COUNT))
+        arrangement = r.choice(t, "arrangement", f"{path}.arrangement", ARRANGEMENTS)
+        lo, hi = _parse_region(r, t, path, domain, radius)
+        seed = r.integer(t, "seed", f"{path}.seed", 0, _SEED)
+        velocity = r.vec3(t, "velocity", f"{path}.velocity", (0.0, 0.0, 0.0), MAX_SPEED, "m/s")
+        out.append(ParticleBlock(material=material, radius=radius, count=count,
+                                 arrangement=arrangement, region_lo=lo, region_hi=hi, seed=seed,
+                                 velocity=velocity))
+    return tuple(out)
+
+
+def _parse_region(r: _Reader, t: dict, path: str, domain: Domain, radius: float):
+    """``region = { lo, hi }`` inside the domain, lo < hi, >= one diameter on every axis."""
+    dom = f"domain lo = {_fmt(list(domain.lo))}, hi = {_fmt(list(domain.hi))}"
+    if "region" not in t:
+        raise r.fail(f"{path}.region", "missing; required: region = { lo = [x, y, z], "
+                                       "hi = [x, y, z] } inside the domain")
+    region = t["region"]
+    if not isinstance(region, dict):
+        raise r.fail(f"{path}.region", "must be a table { lo = [x, y, z], hi = [x, y, z] }",
+                     region)
+    r.check_keys(region, f"{path}.region", _REGION_KEYS, what="region")
+    lo = r.vec3(region, "lo", f"{path}.region.lo")
+    hi = r.vec3(region, "hi", f"{path}.region.hi")
+    bad = [ax for ax, a, b in zip("xyz", lo, hi) if not a < b]
+    if bad:
+        raise r.fail(f"{path}.region.hi", f"must be > region.lo = {_fmt(list(lo))} on every "
+                     f"axis (fails on {', '.join(bad)})", list(hi))
+    for key, v in (("lo", lo), ("hi", hi)):
+        if not all(dlo <= x <= dhi for x, dlo, dhi in zip(v, domain.lo, domain.hi)):
+            raise r.fail(f"{path}.region.{key}", f"region must lie inside the {dom}", list(v))
+    thin = [ax for ax, a, b in zip("xyz", lo, hi) if not b - a >= 2.0 * radius]
+    if thin:
+        raise r.fail(f"{path}.region", f"too small for spheres of radius {radius:g}: the "
+                     f"extent must be >= one diameter ({2 * radius:g}) on every axis "
+                     f"(fails on {', '.join(thin)})")
+    return lo, hi
+
+
+def _parse_inlets(r: _Reader, doc: dict, names: Tuple[str, ...],
+                  domain: Domain) -> Tuple[Inlet, ...]:
+    entries = r.table_array(doc, "inlets", required=False)
+    out = []
+    for i, t in enumerate(entries):
+        path = f"inlets[{i}]"
+        r.check_keys(t, path, _INLET_KEYS, what="[[inlets]]")
+        material = _material_ref(r, t, f"{path}.material", names)
+        radius = r.number(t, "radius", f"{path}.radius",
+                          check=_interval(MIN_RADIUS, MAX_LENGTH, True, True), unit="m")
+        count = r.integer(t, "count", f"{path}.count", check=_count(MAX_COUNT))
+        rate = r.number(t, "rate", f"{path}.rate", check=_interval(1e-6, 1e9, True, True),
+                        unit="particles/s")
+        lo, hi = _parse_region(r, t, path, domain, radius)
+        out.append(Inlet(
+            material=material, radius=radius, count=count, rate=rate, region_lo=lo,
+            region_hi=hi,
+            velocity=r.vec3(t, "velocity", f"{path}.velocity", (0.0, 0.0, 0.0), MAX_SPEED,
+                            "m/s"),
+            seed=r.integer(t, "seed", f"{path}.seed", 0, _SEED),
+            start=r.number(t, "start", f"{path}.start", 0.0,
+                           _interval(0.0, MAX_TIME, True, True), unit="s"),
+            interval=r.number(t, "interval", f"{path}.interval", None,
+                              _interval(1e-9, MAX_TIME, True, True), unit="s")))
+    return tuple(out)
+
+
+def _check_pairs(r: _Reader, interactions: Tuple[Interaction, ...], walls: Tuple[Wall, ...],
+                 particles: Tuple[ParticleBlock, ...], inlets: Tuple[Inlet, ...] = ()) -> None:
+    """Every material pair that can touch needs an [[interactions]] entry."""
+    have = {it.materials for it in interactions}
+    first_block: dict = {}     # material -> label of the first block / inlet that uses it
+    count: dict = {}
+    for i, b in enumerate(particles):
+        first_block.setdefault(b.material, f"particles[{i}]")
+        n = len(b.positions) if b.positions is not None else b.count
+        count[b.material] = count.get(b.material, 0) + n
+    for i, inlet in enumerate(inlets):
+        first_block.setdefault(inlet.material, f"inlets[{i}]")
+        count[inlet.material] = count.get(inlet.material, 0) + inlet.count
+    first_wall: dict = {}
+    for i, w in enumerate(walls):
+        first_wall.setdefault(w.material, i)
+    pm = list(first_block)
+    needed = []
+    for a_i, a in enumerate(pm):
+        for b in pm[a_i:]:
+            if a == b and count[a] < 2:
+                continue  # a single particle cannot touch one of its own material
+            if a == b:
+                why = (f"particle-particle: the scene has {count[a]} {_fmt(a)} particles, "
+                       f"first in {first_block[a]}")
+            else:
+                why = (f"particle-particle: {first_block[a]} is {_fmt(a)}, "
+                       f"{first_block[b]} is {_fmt(b)}")
+            needed.append((tuple(sorted((a, b))), why))
+    for a in pm:
+        for w in first_wall:
+            why = (f"particle-wall: {first_block[a]} is {_fmt(a)}, "
+                   f"walls[{first_wall[w]}] is {_fmt(w)}")
+            needed.append((tuple(sorted((a, w))), why))
+    for pair, why in needed:
+        if pair not in have:
+            raise r.fail("interactions", f"no entry for the material pair {_fmt(list(pair))} "
+                         f"({why}); every pair that can touch needs one [[interactions]] with "
+                         f"materials = {_fmt(list(pair))}, restitution in [0, 1] and "
+                         "friction >= 0")

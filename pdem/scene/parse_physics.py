@@ -1,0 +1,151 @@
+"""Parsers of the physics sections: ``[simulation]``, ``[domain]``, ``[contact]``,
+``[materials.NAME]`` and ``[[interactions]]`` (format: the :mod:`pdem.scene` docstring)."""
+from __future__ import annotations
+
+from typing import Tuple
+
+from pdem.scene.reader import _REQUIRED, _Reader, _fmt, _interval, _is_number, _type_name, _up_to
+from pdem.scene.types import (DAMPING_MODELS, MAX_COEFFICIENT, MAX_DENSITY, MAX_GRAVITY,
+                              MAX_MODULUS, MAX_SPEED, MAX_STIFFNESS_REDUCTION, MAX_TIME,
+                              MIN_DENSITY, MIN_DT_FRACTION, MIN_MODULUS, NORMAL_MODELS,
+                              ROLLING_MODELS, TANGENTIAL_MODELS, ContactSettings, Domain,
+                              Interaction, Material, SimulationSettings)
+
+_SIMULATION_KEYS = ("dt", "dt_fraction", "duration", "gravity", "max_impact_speed")
+_DOMAIN_KEYS = ("lo", "hi")
+_CONTACT_KEYS = ("normal", "damping", "tangential", "rolling", "stiffness_reduction",
+                 "linear_stiffness", "collision_duration", "rolling_damping")
+_MATERIAL_KEYS = ("density", "youngs_modulus", "shear_modulus", "poisson_ratio")
+_INTERACTION_KEYS = ("materials", "restitution", "friction", "rolling_friction")
+
+
+def _parse_simulation(r: _Reader, doc: dict) -> SimulationSettings:
+    t = r.table(doc, "simulation", "simulation", required=True)
+    r.check_keys(t, "simulation", _SIMULATION_KEYS)
+    dt_raw = t.get("dt", "auto")
+    if isinstance(dt_raw, str):
+        if dt_raw != "auto":
+            raise r.fail("simulation.dt", 'must be a number in (0, 1] [s] or "auto"', dt_raw)
+        dt = None
+    else:
+        if not _is_number(dt_raw):
+            raise r.fail("simulation.dt",
+                         f'must be a number in (0, 1] [s] or "auto", not {_type_name(dt_raw)}', dt_raw)
+        dt = r.number(t, "dt", "simulation.dt", check=_up_to(1.0), unit="s")
+    return SimulationSettings(
+        dt=dt,
+        dt_fraction=r.number(t, "dt_fraction", "simulation.dt_fraction", 0.2,
+                             _interval(MIN_DT_FRACTION, 1.0, True, True)),
+        duration=r.number(t, "duration", "simulation.duration", check=_up_to(MAX_TIME), unit="s"),
+        gravity=r.vec3(t, "gravity", "simulation.gravity", (0.0, 0.0, -9.81), MAX_GRAVITY,
+                       "m/s^2"),
+        max_impact_speed=r.number(t, "max_impact_speed", "simulation.max_impact_speed", 3.0,
+                                  _interval(1e-3, MAX_SPEED, True, True), unit="m/s"),
+    )
+
+
+def _parse_domain(r: _Reader, doc: dict) -> Domain:
+    t = r.table(doc, "domain", "domain", required=True)
+    r.check_keys(t, "domain", _DOMAIN_KEYS)
+    lo = r.vec3(t, "lo", "domain.lo")
+    hi = r.vec3(t, "hi", "domain.hi")
+    bad = [ax for ax, a, b in zip("xyz", lo, hi) if not a < b]
+    if bad:
+        raise r.fail("domain.hi", f"must be > domain.lo = {_fmt(list(lo))} on every axis "
+                                  f"(fails on {', '.join(bad)})", list(hi))
+    return Domain(lo=lo, hi=hi)
+
+
+def _parse_contact(r: _Reader, doc: dict) -> ContactSettings:
+    t = r.table(doc, "contact", "contact", required=False)
+    r.check_keys(t, "contact", _CONTACT_KEYS)
+    normal = r.choice(t, "normal", "contact.normal", NORMAL_MODELS, "hertz")
+    damping = r.choice(t, "damping", "contact.damping", DAMPING_MODELS, "restitution")
+    tangential = r.choice(t, "tangential", "contact.tangential", TANGENTIAL_MODELS, "mindlin")
+    rolling = r.choice(t, "rolling", "contact.rolling", ROLLING_MODELS, "none")
+    reduction = r.number(t, "stiffness_reduction", "contact.stiffness_reduction", 1.0,
+                         _interval(1.0, MAX_STIFFNESS_REDUCTION, True, True))
+    k = r.number(t, "linear_stiffness", "contact.linear_stiffness", None,
+                 _interval(1e-6, 1e15, True, True), "N/m")
+    tc = r.number(t, "collision_duration", "contact.collision_duration", None,
+                  _interval(1e-12, 1.0, True, True), "s")
+    if normal == "linear":
+        if (k is None) == (tc is None):
+            given = "both are given" if k is not None else "neither is given"
+            raise r.fail("contact", 'normal = "linear" needs exactly one of linear_stiffness '
+                                    f"(> 0 [N/m]) or collision_duration (> 0 [s]); {given}")
+    else:
+        for key in ("linear_stiffness", "collision_duration"):
+            if key in t:
+                raise r.fail(f"contact.{key}",
+                             f'only allowed with normal = "linear" (normal is {_fmt(normal)})',
+                             t[key])
+    eta = r.number(t, "rolling_damping", "contact.rolling_damping", 0.3,
+                   _interval(0.0, 1.0, True, True))
+    if "rolling_damping" in t and rolling != "epsd":
+        raise r.fail("contact.rolling_damping",
+                     f'only used with rolling = "epsd" (rolling is {_fmt(rolling)})', t["rolling_damping"])
+    return ContactSettings(normal=normal, damping=damping, tangential=tangential,
+                           rolling=rolling, stiffness_reduction=reduction,
+                           linear_stiffness=k, collision_duration=tc, rolling_damping=eta)
+
+
+def _parse_materials(r: _Reader, doc: dict) -> Tuple[Material, ...]:
+    t = r.table(doc, "materials", "materials", required=True)
+    if not t:
+        raise r.fail("materials", "empty; define at least one [materials.NAME] table")
+    out = []
+    for name, m in t.items():
+        path = f"materials.{name}"
+        if not isinstance(m, dict):
+            raise r.fail(path, f"must be a table [materials.{name}] with keys "
+                               + ", ".join(_MATERIAL_KEYS), m)
+        r.check_keys(m, path, _MATERIAL_KEYS)
+        rho = r.number(m, "density", f"{path}.density",
+                       check=_interval(MIN_DENSITY, MAX_DENSITY, True, True), unit="kg/m^3")
+        e = r.number(m, "youngs_modulus", f"{path}.youngs_modulus",
+                     check=_interval(MIN_MODULUS, MAX_MODULUS, True, True), unit="Pa")
+        nu = r.number(m, "poisson_ratio", f"{path}.poisson_ratio",
+                      check=_interval(0.0, 0.5, True, False))
+        g = r.number(m, "shear_modulus", f"{path}.shear_modulus", None,
+                     _interval(MIN_MODULUS, MAX_MODULUS, True, True), "Pa")
+        if g is None:
+            g = e / (2.0 * (1.0 + nu))
+        out.append(Material(name=name, density=rho, youngs_modulus=e, shear_modulus=g,
+                            poisson_ratio=nu))
+    return tuple(out)
+
+
+def _parse_interactions(r: _Reader, doc: dict, names: Tuple[str, ...]) -> Tuple[Interaction, ...]:
+    entries = r.table_array(doc, "interactions", required=False)
+    out = []
+    seen: dict = {}
+    for i, t in enumerate(entries):
+        path = f"interactions[{i}]"
+        r.check_keys(t, path, _INTERACTION_KEYS, what="[[interactions]]")
+        pair = r._get(t, "materials", f"{path}.materials", _REQUIRED,
+                      'two material names, e.g. ["alumina", "glass"]')
+        if (not isinstance(pair, list) or len(pair) != 2
+                or not all(isinstance(p, str) for p in pair)):
+            raise r.fail(f"{path}.materials",
+                         'must be an array of two material names, e.g. ["alumina", "glass"]',
+                         pair)
+        for p in pair:
+            if p not in names:
+                raise r.fail(f"{path}.materials", f"material {_fmt(p)} not defined; defined "
+                             "materials: " + ", ".join(_fmt(n) for n in names), pair)
+        key = tuple(sorted(pair))
+        if key in seen:
+            raise r.fail(f"{path}.materials", f"pair already given in interactions[{seen[key]}]; "
+                                              "each material pair may appear only once", pair)
+        seen[key] = i
+        out.append(Interaction(
+            materials=key,  # type: ignore[arg-type]
+            restitution=r.number(t, "restitution", f"{path}.restitution",
+                                 check=_interval(0.0, 1.0, True, True)),
+            friction=r.number(t, "friction", f"{path}.friction",
+                              check=_interval(0.0, MAX_COEFFICIENT, True, True)),
+            rolling_friction=r.number(t, "rolling_friction", f"{path}.rolling_friction", 0.0,
+                                      _interval(0.0, MAX_COEFFICIENT, True, True)),
+        ))
+    return tuple(out)
