@@ -45,23 +45,12 @@ def _is_number(value: Any) -> bool:
 
 
 # Range checks: (predicate, text appended after "must be").
-def _gt(bound: float):
-    return (lambda v: v > bound), f"> {bound:g}"
-
-
-def _ge(bound: float):
-    return (lambda v: v >= bound), f">= {bound:g}"
-
-
 def _interval(lo: float, hi: float, lo_closed: bool, hi_closed: bool):
     def ok(v):
         return (v >= lo if lo_closed else v > lo) and (v <= hi if hi_closed else v < hi)
     text = f"in {'[' if lo_closed else '('}{lo:g}, {hi:g}{']' if hi_closed else ')'}"
     return ok, text
 
-
-_POSITIVE = _gt(0.0)
-_NON_NEGATIVE = _ge(0.0)
 
 _SEED = ((lambda v: 0 <= v <= MAX_SEED), f"in [0, {MAX_SEED}]")
 
