@@ -1,8 +1,8 @@
 #!/usr/bin/env python
 """Where the pair kernel's time goes: touch scan, staging, contact law, write-back.
 
-Loads a cached settled bed of scripts/bench.py (``bench-cache/bed_<N>.npz``; pour it first with
-``python scripts/bench.py --sizes N --settle-only``), runs 300 steps, then times four versions
+Loads a cached settled bed of scripts/bench (``bench-cache/bed_<N>.npz``; pour it first with
+``python scripts/bench --sizes N --settle-only``), runs 300 steps, then times four versions
 of ``pdem.core.contact.pair_forces`` on the same state, interleaved, median of 5 rounds:
 
 * full: the kernel as it is;
@@ -24,7 +24,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import bench  # noqa: E402
+from bench.beds import settled_simulation  # noqa: E402
 from decomposition import world_comm  # noqa: E402
 
 import pdem.core.contact as kernel  # noqa: E402
@@ -55,7 +55,7 @@ def main() -> int:
                 "scan": variant(source, "    # pass 2:"),
                 "scan+stage": variant(source, WRITE_BACK, drop_law=True),
                 "scan+stage+law": variant(source, WRITE_BACK)}
-    sim = bench.settled_simulation(n, 1e-5, world_comm())
+    sim = settled_simulation(n, 1e-5, world_comm())
     for _ in range(300):
         sim.advance()
     loc = sim.local

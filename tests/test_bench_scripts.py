@@ -1,16 +1,26 @@
-"""Pure helpers of scripts/bench.py used by ``--vs liggghts`` / ``--vs lammps`` (no external
+"""Pure helpers of scripts/bench used by ``--vs liggghts`` / ``--vs lammps`` (no external
 codes are run here)."""
 from __future__ import annotations
 
 import math
+import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-import bench  # noqa: E402
+SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+sys.path.insert(0, str(SCRIPTS))
+from bench import beds, compare, other_codes  # noqa: E402
+
+
+def test_runs_as_a_folder():
+    """``python scripts/bench`` runs the package's __main__ (the options, here their help)."""
+    out = subprocess.run([sys.executable, str(SCRIPTS / "bench"), "--help"], capture_output=True,
+                         text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "Throughput benchmark of pdem" in out.stdout and "--update-benchmarks" in out.stdout
 
 
 def test_data_file_round_trips_positions_exactly(tmp_path):
@@ -18,8 +28,9 @@ def test_data_file_round_trips_positions_exactly(tmp_path):
     pos = rng.uniform(0.0, 0.2, size=(257, 3))
     pos[0] = (1e-17, 0.1 + 1e-16, 0.3)      # values whose short repr differs from %g
     path = tmp_path / "bed.data"
-    bench.write_lammps_data(path, pos, 0.003, 4000.0, (-0.01, -0.01, -0.01), (0.21, 0.04, 0.4))
-    back = bench.read_lammps_data(path)
+    other_codes.write_lammps_data(path, pos, 0.003, 4000.0, (-0.01, -0.01, -0.01),
+                                  (0.21, 0.04, 0.4))
+    back = other_codes.read_lammps_data(path)
     assert np.array_equal(back["position"], pos)          # bit for bit
     assert back["id"].tolist() == list(range(1, 258))
     assert set(back["type"].tolist()) == {1}
@@ -32,17 +43,17 @@ def test_data_file_accepts_numpy_scalars(tmp_path):
     # repr(np.float64(x)) is "np.float64(x)" in NumPy 2: the writer must not leak it
     pos = np.array([[0.1, 0.2, 0.3]])
     path = tmp_path / "one.data"
-    bench.write_lammps_data(path, pos, np.float64(0.003), np.float64(4000.0),
+    other_codes.write_lammps_data(path, pos, np.float64(0.003), np.float64(4000.0),
                             np.zeros(3), np.ones(3))
     assert "np.float64" not in path.read_text()
-    assert np.array_equal(bench.read_lammps_data(path)["position"], pos)
+    assert np.array_equal(other_codes.read_lammps_data(path)["position"], pos)
 
 
 def test_box_bounds_match_scene_text():
     from pdem.scene import parse_scene
     for n in (4000, 32000):
-        scene = parse_scene(bench.scene_text(n, 5e-6))
-        lo, hi = bench.box_bounds(n)
+        scene = parse_scene(beds.scene_text(n, 5e-6))
+        lo, hi = beds.box_bounds(n)
         assert tuple(scene.domain.lo) == pytest.approx(lo)
         assert tuple(scene.domain.hi) == pytest.approx(hi)
 
@@ -58,10 +69,10 @@ Loop time of 1.3493 on 1 procs for 100 steps with 4000 atoms, finish time Mon De
 Loop time of 2.5e+00 on 2 procs for 100 steps with 4000 atoms
 
 """
-    loops = bench.parse_loop_times(log)
+    loops = other_codes.parse_loop_times(log)
     assert loops == [{"wall_s": 1.3493, "procs": 1, "steps": 100, "atoms": 4000},
                      {"wall_s": 2.5, "procs": 2, "steps": 100, "atoms": 4000}]
-    th = bench.parse_thermo(log, ("step", "atoms", "ke", "rke", "cns"))
+    th = other_codes.parse_thermo(log, ("step", "atoms", "ke", "rke", "cns"))
     assert sorted(th) == [0, 100, 200]
     assert th[200]["ke"] == 4.5e-09 and th[100]["cns"] == 18756
 
@@ -69,7 +80,7 @@ Loop time of 2.5e+00 on 2 procs for 100 steps with 4000 atoms
 def test_contact_pairs_match_brute_force():
     rng = np.random.default_rng(7)
     pos = rng.uniform(0.0, 0.03, size=(400, 3))
-    i, j, d = bench.contact_pairs(pos, 0.006)
+    i, j, d = other_codes.contact_pairs(pos, 0.006)
     got = set(zip(i.tolist(), j.tolist()))
     dist = np.sqrt(((pos[:, None, :] - pos[None, :, :]) ** 2).sum(-1))
     want = {(a, b) for a in range(400) for b in range(a + 1, 400) if dist[a, b] < 0.006}
@@ -83,17 +94,17 @@ def test_bed_contacts_counts_walls():
                     [0.0029, 0.015, 0.1],      # left
                     [0.1971, 0.0029, 0.1],     # right and front
                     [0.1, 0.015, 0.05], [0.1, 0.015, 0.0559]])   # one pair, 1e-4 overlap
-    out = bench.bed_contacts(pos, r, lx, ly)
+    out = other_codes.bed_contacts(pos, r, lx, ly)
     assert out["wall_contacts"] == 4 and out["contacts"] == 1
     assert out["max_overlap"] == pytest.approx(1e-4)
 
 
 def test_lammps_coefficients_reproduce_pdem_contact_law():
-    k = bench.model_constants()
+    k = other_codes.model_constants()
     for key in ("pp", "pw"):
         c = k[key]
         delta_ref = 1e-7
-        co = bench.lammps_hertz_coefficients(**c, zeta=k["zeta"], delta_ref=delta_ref)
+        co = other_codes.lammps_hertz_coefficients(**c, zeta=k["zeta"], delta_ref=delta_ref)
         R, M = c["R_eff"], c["M_eff"]
         for delta in (1e-8, 1e-7, 1e-6):
             s = math.sqrt(R * delta)
@@ -109,12 +120,12 @@ def test_lammps_coefficients_reproduce_pdem_contact_law():
     # alumina on alumina: E* = E/10 / (2 (1 - nu^2)); the LAMMPS doc's Kn = 4G/(3(1-nu)) with
     # G = E/(2(1+nu)) is the same number
     E, nu = 38e9, 0.23
-    assert bench.lammps_hertz_coefficients(**k["pp"], zeta=0.0, delta_ref=1e-7)["kn"] == \
+    assert other_codes.lammps_hertz_coefficients(**k["pp"], zeta=0.0, delta_ref=1e-7)["kn"] == \
         pytest.approx(4 * (E / (2 * (1 + nu))) / (3 * (1 - nu)), rel=1e-12)
 
 
 def test_inputs_name_the_model():
-    lg = bench.liggghts_input("bed.data", 4000, 5e-6, 500, 2000, 3, "final.dump")
+    lg = other_codes.liggghts_input("bed.data", 4000, 5e-6, 500, 2000, 3, "final.dump")
     for needle in ("atom_style granular", "pair_style gran model hertz tangential history",
                    "neighbor 0.0009 bin", "neigh_modify delay 0", "timestep 5e-06",
                    "youngsModulus peratomtype 38000000000.0 7000000000.0",
@@ -123,7 +134,7 @@ def test_inputs_name_the_model():
                    "coefficientFriction peratomtypepair 2 0.092"):
         assert needle in lg, needle
     assert lg.count("wall/gran") == 5 and lg.count("\nrun 2000") == 3
-    lm, co = bench.lammps_input("bed.data", 4000, 5e-6, 500, 2000, 3, "final.dump", 1e-7)
+    lm, co = other_codes.lammps_input("bed.data", 4000, 5e-6, 500, 2000, 3, "final.dump", 1e-7)
     assert "pair_style gran/hertz/history" in lm and "atom_style sphere" in lm
     assert "zplane 0.0 NULL" in lm and "xplane 0.0 0.2" in lm and "yplane 0.0 0.03" in lm
     assert co["pp"]["kn"] > co["pw"]["kn"] > 0
@@ -145,13 +156,13 @@ def test_missing_codes_are_installed_only_when_agreed():
                              if p in ("liggghts", "lammps"))
 
     codes = ["liggghts", "lammps"]
-    assert bench.ensure_codes(codes, False, None, which, run) == codes and calls == []
-    assert bench.ensure_codes(codes, False, lambda q: "n", which, run) == codes and calls == []
-    assert bench.ensure_codes(codes, False, lambda q: "y", which, run) == []
+    assert other_codes.ensure_codes(codes, False, None, which, run) == codes and calls == []
+    assert other_codes.ensure_codes(codes, False, lambda q: "n", which, run) == codes and calls == []
+    assert other_codes.ensure_codes(codes, False, lambda q: "y", which, run) == []
     assert any("apt-get" in c and "install" in c and "liggghts" in c and "lammps" in c
                for c in calls)
     calls.clear()
-    assert bench.ensure_codes(codes, True, None, which, run) == [] and calls == []  # present now
+    assert other_codes.ensure_codes(codes, True, None, which, run) == [] and calls == []  # present now
 
 
 # ------------------------------------------------------------------------------------------
@@ -181,11 +192,11 @@ def vs_row(n, code, ke_w, ke_l, c_w, c_l, walls):
 
 
 def check(rows):
-    return bench.vs_check(rows, 0.005, 0.05, 1e-4, 0.01, MASS)
+    return compare.vs_check(rows, 0.005, 0.05, 1e-4, 0.01, MASS)
 
 
 def test_rms_speed():
-    assert bench.rms_speed(0.5 * MASS * 4.0 * 10, 10, MASS) == pytest.approx(2.0)
+    assert compare.rms_speed(0.5 * MASS * 4.0 * 10, 10, MASS) == pytest.approx(2.0)
 
 
 def test_vs_check_passes_the_recorded_comparison():
