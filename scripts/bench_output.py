@@ -52,11 +52,13 @@ def main():
             res["vtu_frame_s"] = best_of(lambda: vw.write_frame(next(step), 0.0, data), repeats)
             res["h5_bytes_per_frame"] = (tmp / "x" / "particles.h5").stat().st_size // (repeats)
             state = dict(data, v=data["v"], f=data["v"], torque=data["omega"],
+                         position_at_build=data["position"],
                          pair_ids=np.zeros((6 * n // 2, 2), np.int64),
                          pair_springs=np.zeros((6 * n // 2, 3)),
                          wall_springs=np.zeros((n, 6, 3)),
                          removed_ids=np.zeros(0, np.int64), energy_reference=np.zeros(2),
                          step=1, time=0.0, dt=1e-6, n_total_initial=n, removed=0,
+                         skin=0.0009, ghost_width=0.0069,
                          removed_energy=0.0, rebuilds=0, last_overlap_ratio=0.0,
                          last_contacts=0, last_wall_contacts=0)
             res["checkpoint_s"] = best_of(lambda: write_checkpoint(
@@ -68,20 +70,22 @@ def main():
             mine = fields(m, seed=comm.rank, lo=comm.rank * m)
             tmp_all = comm.bcast(str(tmp), root=0)
 
-            def gather():
+            def gathered():
+                """All ranks' pieces on rank 0, merged in id order (None elsewhere)."""
                 pieces = comm.gather(mine, root=0)
-                if pieces is not None:
-                    merged = {k: np.concatenate([p[k] for p in pieces]) for k in mine}
-                    order = np.argsort(merged["id"], kind="stable")
-                    merged = {k: np.ascontiguousarray(v[order]) for k, v in merged.items()}
+                if pieces is None:
+                    return None
+                merged = {k: np.concatenate([p[k] for p in pieces]) for k in mine}
+                order = np.argsort(merged["id"], kind="stable")
+                return {k: np.ascontiguousarray(v[order]) for k, v in merged.items()}
+
+            def gather():
+                gathered()
                 comm.barrier()
 
             def gather_write():
-                pieces = comm.gather(mine, root=0)
-                if pieces is not None:
-                    merged = {k: np.concatenate([p[k] for p in pieces]) for k in mine}
-                    order = np.argsort(merged["id"], kind="stable")
-                    merged = {k: np.ascontiguousarray(v[order]) for k, v in merged.items()}
+                merged = gathered()
+                if merged is not None:
                     gw.write_frame(next(gstep), 0.0, merged)
                 comm.barrier()
 
