@@ -30,6 +30,8 @@ from pdem.engine.startcheck import TimeStepError
 from pdem.scene import SceneError, embedded_scene_text, load_scene, parse_scene
 from pdem.engine.simulation import InstabilityError, Simulation, run_simulation
 
+from scene_blocks import interaction, material, plane
+
 GARBAGE_RESTITUTION = 0.20      # relative restitution error that counts as garbage
 CHECK_LIMIT = 0.10              # [stability] max_restitution_error, default
 SANDPILE = load_scene("sandpile")
@@ -246,7 +248,7 @@ def test_mis_resolved_step_is_refused_with_a_step_that_works(e, kind, frac, labe
         assert r["energy_ratio"] <= 1.0, (ph, r["energy_ratio"])
 
 
-MIXED_SCENE = """
+MIXED_SCENE = ("""
 [simulation]
 dt = {dt!r}
 duration = 1.0
@@ -256,65 +258,16 @@ lo = [-0.01, -0.01, -0.01]
 hi = [0.11, 0.04, 0.2]
 [contact]
 stiffness_reduction = 10
-[materials.alumina]
-density = 4000.0
-youngs_modulus = 380e9
-shear_modulus = 154e9
-poisson_ratio = 0.23
-[materials.alumina2]
-density = 4000.0
-youngs_modulus = 380e9
-shear_modulus = 154e9
-poisson_ratio = 0.23
-[materials.glass]
-density = 2500.0
-youngs_modulus = 70e9
-shear_modulus = 28e9
-poisson_ratio = 0.25
-[materials.rubber]
-density = 2500.0
-youngs_modulus = 70e9
-shear_modulus = 28e9
-poisson_ratio = 0.25
-[[interactions]]
-materials = ["alumina", "alumina"]
-restitution = 0.98
-friction = 0.3
-[[interactions]]
-materials = ["alumina", "alumina2"]
-restitution = 0.98
-friction = 0.3
-[[interactions]]
-materials = ["alumina2", "alumina2"]
-restitution = 0.1
-friction = 0.3
-[[interactions]]
-materials = ["alumina", "glass"]
-restitution = 0.98
-friction = 0.3
-[[interactions]]
-materials = ["alumina2", "glass"]
-restitution = 0.98
-friction = 0.3
-[[interactions]]
-materials = ["alumina", "rubber"]
-restitution = 0.1
-friction = 0.3
-[[interactions]]
-materials = ["alumina2", "rubber"]
-restitution = 0.98
-friction = 0.3
-[[walls]]
-kind = "plane"
-point = [0.0, 0.0, 0.0]
-normal = [0.0, 0.0, 1.0]
-material = "glass"
-[[walls]]
-kind = "plane"
-point = [0.0, 0.0, 0.0]
-normal = [1.0, 0.0, 0.0]
-material = "rubber"
-[[particles]]
+"""
+               + material("alumina") + material("alumina2", "alumina")
+               + material("glass") + material("rubber", "glass")
+               + "".join(interaction(a, b, e, 0.3) for a, b, e in (
+                   ("alumina", "alumina", 0.98), ("alumina", "alumina2", 0.98),
+                   ("alumina2", "alumina2", 0.1), ("alumina", "glass", 0.98),
+                   ("alumina2", "glass", 0.98), ("alumina", "rubber", 0.1),
+                   ("alumina2", "rubber", 0.98)))
+               + plane((0, 0, 0), (0, 0, 1), "glass") + plane((0, 0, 0), (1, 0, 0), "rubber")
+               + """[[particles]]
 material = "alumina"
 radius = 0.003
 count = 4
@@ -328,7 +281,7 @@ rate = 100.0
 region = {{ lo = [0.0, 0.0, 0.1], hi = [0.1, 0.03, 0.15] }}
 [output]
 interval = 1.0
-"""
+""")
 
 
 def test_every_contact_pair_is_checked():

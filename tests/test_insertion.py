@@ -13,6 +13,8 @@ from pdem.scene import SceneError, load_scene, parse_scene
 from pdem.engine.simulation import Simulation, checkpoint_state
 from pdem.core.timestep import choose_time_step, compute_limits, particle_kinds
 
+from scene_blocks import box_walls, interaction
+
 HERE = Path(__file__).parent
 SCRIPT = HERE / "mpi_scripts" / "pour_state.py"
 MPIEXEC = Path(sys.executable).parent / "mpiexec"
@@ -20,7 +22,7 @@ MPIEXEC = Path(sys.executable).parent / "mpiexec"
 # 200 soft spheres (E = 2e8 as tests/scenes/dense_box.toml) poured at 5000/s in batches of 25
 # every 5 ms from t = 2 ms into a walled box; the pile forms under the inlet and the last batch
 # finds the region crowded, so a retry batch brings in the rest.
-BASE = """# Test scene: pour 200 soft spheres into a small walled box
+BASE = ("""# Test scene: pour 200 soft spheres into a small walled box
 [simulation]
 dt = 2e-5
 duration = 0.06
@@ -37,45 +39,15 @@ poisson_ratio = 0.3
 density = 2500.0
 youngs_modulus = 7e7
 poisson_ratio = 0.25
-[[interactions]]
-materials = ["soft", "soft"]
-restitution = 0.7
-friction = 0.3
-[[interactions]]
-materials = ["soft", "wallglass"]
-restitution = 0.6
-friction = 0.2
-[[walls]]
-kind = "plane"
-point = [0.0, 0.0, 0.0]
-normal = [0.0, 0.0, 1.0]
-material = "wallglass"
-[[walls]]
-kind = "plane"
-point = [0.0, 0.0, 0.0]
-normal = [1.0, 0.0, 0.0]
-material = "wallglass"
-[[walls]]
-kind = "plane"
-point = [0.06, 0.0, 0.0]
-normal = [-1.0, 0.0, 0.0]
-material = "wallglass"
-[[walls]]
-kind = "plane"
-point = [0.0, 0.0, 0.0]
-normal = [0.0, 1.0, 0.0]
-material = "wallglass"
-[[walls]]
-kind = "plane"
-point = [0.0, 0.02, 0.0]
-normal = [0.0, -1.0, 0.0]
-material = "wallglass"
-[output]
+"""
+        + interaction("soft", "soft", 0.7, 0.3) + interaction("soft", "wallglass", 0.6, 0.2)
+        + box_walls(0.06, 0.02, "wallglass")
+        + """[output]
 interval = 0.01
 diagnostics_every = 50
 [stability]
 max_overlap_ratio = 0.2
-"""
+""")
 INLET = """[[inlets]]
 material = "soft"
 radius = 0.0025
@@ -418,11 +390,7 @@ def test_inlet_scene_errors(case):
 
 
 def test_inlet_materials_need_interactions():
-    text = BASE.replace('''[[interactions]]
-materials = ["soft", "wallglass"]
-restitution = 0.6
-friction = 0.2
-''', "") + INLET
+    text = BASE.replace(interaction("soft", "wallglass", 0.6, 0.2), "") + INLET
     with pytest.raises(SceneError) as err:
         scene_of(text)
     msg = str(err.value)

@@ -22,24 +22,12 @@ import pytest
 from pdem.scene import SceneError, parse_scene
 from pdem.engine.simulation import InstabilityError, Simulation, run_simulation
 
+from scene_blocks import ALUMINA_GLASS, alumina_pairs, plane
+
 R = 0.003          # m, sphere radius of every scene here
 G = 9.81           # m/s^2
 DENSITY = 4000.0   # kg/m^3 (alumina)
 MASS = 4.0 / 3.0 * np.pi * R ** 3 * DENSITY
-
-MATERIALS = """
-[materials.alumina]
-density = 4000.0
-youngs_modulus = 380e9
-shear_modulus = 154e9
-poisson_ratio = 0.23
-[materials.glass]
-density = 2500.0
-youngs_modulus = 70e9
-shear_modulus = 28e9
-poisson_ratio = 0.25
-"""
-
 
 def shuttle_text(dt: float, speed: float = 3.0, gap: float = 0.002, height: float = 0.5,
                  restitution: float = 0.98) -> str:
@@ -61,33 +49,11 @@ normal = "hertz"
 damping = "restitution"
 tangential = "mindlin"
 stiffness_reduction = 10
-{MATERIALS}
-[[interactions]]
-materials = ["alumina", "alumina"]
-restitution = {restitution!r}
-friction = 0.0
-[[interactions]]
-materials = ["alumina", "glass"]
-restitution = {restitution!r}
-friction = 0.0
-[[walls]]
-name = "floor"
-kind = "plane"
-point = [0.0, 0.0, 0.0]
-normal = [0.0, 0.0, 1.0]
-material = "glass"
-[[walls]]
-name = "left"
-kind = "plane"
-point = [{-L!r}, 0.0, 0.0]
-normal = [1.0, 0.0, 0.0]
-material = "glass"
-[[walls]]
-name = "right"
-kind = "plane"
-point = [{L!r}, 0.0, 0.0]
-normal = [-1.0, 0.0, 0.0]
-material = "glass"
+{ALUMINA_GLASS}
+{alumina_pairs(restitution, 0.0)}
+{plane((0, 0, 0), (0, 0, 1), "glass", "floor")}
+{plane((-L, 0, 0), (1, 0, 0), "glass", "left")}
+{plane((L, 0, 0), (-1, 0, 0), "glass", "right")}
 [[particles]]
 material = "alumina"
 radius = {R!r}
@@ -201,21 +167,9 @@ max_impact_speed = 1.0
 [domain]
 lo = [-0.05, -0.05, -0.05]
 hi = [0.05, 0.05, 0.1]
-{MATERIALS}
-[[interactions]]
-materials = ["alumina", "alumina"]
-restitution = 0.9
-friction = 0.1
-[[interactions]]
-materials = ["alumina", "glass"]
-restitution = 0.9
-friction = 0.1
-[[walls]]
-name = "floor"
-kind = "plane"
-point = [0.0, 0.0, 0.0]
-normal = [0.0, 0.0, 2.0]
-material = "glass"
+{ALUMINA_GLASS}
+{alumina_pairs(0.9, 0.1)}
+{plane((0, 0, 0), (0, 0, 2), "glass", "floor")}
 {particles}
 {extra}
 [output]

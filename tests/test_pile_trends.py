@@ -40,6 +40,8 @@ from pdem.analysis.pile import angle_of_repose
 from pdem.scene import parse_scene
 from pdem.engine.simulation import Simulation
 
+from scene_blocks import box_walls
+
 R = 0.0025
 D = 2 * R
 LENGTH = 40 * D
@@ -93,32 +95,7 @@ materials = ["grain", "glass"]
 restitution = 0.4
 friction = {mu}
 rolling_friction = {mu_r}
-[[walls]]
-kind = "plane"
-point = [0.0, 0.0, 0.0]
-normal = [0.0, 0.0, 1.0]
-material = "glass"
-[[walls]]
-kind = "plane"
-point = [0.0, 0.0, 0.0]
-normal = [1.0, 0.0, 0.0]
-material = "glass"
-[[walls]]
-kind = "plane"
-point = [{L}, 0.0, 0.0]
-normal = [-1.0, 0.0, 0.0]
-material = "glass"
-[[walls]]
-kind = "plane"
-point = [0.0, 0.0, 0.0]
-normal = [0.0, 1.0, 0.0]
-material = "glass"
-[[walls]]
-kind = "plane"
-point = [0.0, {T}, 0.0]
-normal = [0.0, -1.0, 0.0]
-material = "glass"
-[[inlets]]
+{box_walls(L, T, "glass")}[[inlets]]
 material = "grain"
 radius = {R}
 count = {n}

@@ -13,7 +13,9 @@ from pdem.engine import impacts
 from pdem.engine.simulation import Simulation
 from pdem.scene import load_scene, parse_scene
 
-SMALL_SCENE = """# eight alumina spheres dropped into a glass box
+from scene_blocks import ALUMINA_GLASS, interaction, plane
+
+SMALL_SCENE = ("""# eight alumina spheres dropped into a glass box
 [simulation]
 duration = 0.01
 max_impact_speed = 1.0
@@ -22,30 +24,12 @@ lo = [-0.001, -0.001, -0.001]
 hi = [0.03, 0.03, 0.05]
 [contact]
 stiffness_reduction = 10
-[materials.alumina]
-density = 4000.0
-youngs_modulus = 380e9
-shear_modulus = 154e9
-poisson_ratio = 0.23
-[materials.glass]
-density = 2500.0
-youngs_modulus = 70e9
-shear_modulus = 28e9
-poisson_ratio = 0.25
-[[interactions]]
-materials = ["alumina", "alumina"]
-restitution = 0.9
-friction = 0.3
-[[interactions]]
-materials = ["alumina", "glass"]
-restitution = 0.8
-friction = 0.3
-[[walls]]
-kind = "plane"
-point = [0.0, 0.0, 0.0]
-normal = [0.0, 0.0, 1.0]
-material = "glass"
-[[particles]]
+"""
+               + ALUMINA_GLASS
+               + interaction("alumina", "alumina", 0.9, 0.3)
+               + interaction("alumina", "glass", 0.8, 0.3)
+               + plane((0, 0, 0), (0, 0, 1), "glass")
+               + """[[particles]]
 material = "alumina"
 radius = 0.003
 count = 8
@@ -54,7 +38,7 @@ region = { lo = [0.0, 0.0, 0.0001], hi = [0.03, 0.03, 0.02] }
 [output]
 interval = 0.01
 diagnostics_every = 20
-"""
+""")
 
 
 def pdem(*args, cwd, timeout=300):
