@@ -319,16 +319,16 @@ def test_output_folder_cannot_create_serial(tmp_path):
 # ------------------------------------------------------------------------------------------
 
 def test_run_help_documents_every_exit_status(tmp_path):
-    from pdem.app import cli
+    from pdem.app import errors
     out = pdem("run", "--help", cwd=tmp_path)
     assert out.returncode == 0
     text = " ".join(out.stdout.split())
-    for code, needle in [(cli.EXIT_OK, "success"), (cli.EXIT_INPUT, "bad input"),
-                         (cli.EXIT_UNSTABLE, "stopped as numerically unstable"),
-                         (cli.EXIT_SIGINT, "stopped by SIGINT"),
-                         (cli.EXIT_SIGTERM, "stopped by SIGTERM"), (cli.EXIT_ERROR, "anything else")]:
+    for code, needle in [(errors.EXIT_OK, "success"), (errors.EXIT_INPUT, "bad input"),
+                         (errors.EXIT_UNSTABLE, "stopped as numerically unstable"),
+                         (errors.EXIT_SIGINT, "stopped by SIGINT"),
+                         (errors.EXIT_SIGTERM, "stopped by SIGTERM"), (errors.EXIT_ERROR, "anything else")]:
         assert f"{code} {needle}" in text, (code, needle, text)
-    assert (cli.EXIT_SIGINT, cli.EXIT_SIGTERM) == (130, 143)
+    assert (errors.EXIT_SIGINT, errors.EXIT_SIGTERM) == (130, 143)
     readme = " ".join((Path(__file__).parents[1] / "README.md").read_text().split())
     assert "130 stopped by SIGINT (Ctrl-C) and 143 by SIGTERM" in readme
 

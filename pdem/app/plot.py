@@ -39,7 +39,7 @@ def _default_labels(runs: list[Path]) -> list[str]:
 
 
 def main(args, out, comm_factory) -> int:
-    from pdem.app.cli import EXIT_OK, UsageError
+    from pdem.app.errors import EXIT_OK, UsageError
     from pdem.io import plot_kinetic_energy, read_diagnostics
 
     runs = list(args.runs)

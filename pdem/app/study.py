@@ -115,7 +115,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args, out, comm_factory) -> int:
     """``python -m pdem study paper``; ``comm_factory`` is not used: the cases run as
     subprocesses (``--ranks``), so the study itself must not be started under mpiexec."""
-    from pdem.app.cli import UsageError
+    from pdem.app.errors import UsageError
 
     if _mpi_world_size() > 1:
         raise UsageError("run `pdem study` without mpiexec; --ranks N runs each case on N ranks")

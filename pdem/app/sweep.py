@@ -858,7 +858,7 @@ def sweep(scene_source: str, reductions, steps, *, duration=None, ranks=1, tol=N
 
 
 def main(args, out, comm_factory) -> int:
-    from pdem.app.cli import UsageError
+    from pdem.app.errors import UsageError
     try:
         reductions = parse_list(args.reduction, "reduction", 1.0)
         steps = parse_steps(args.dt_fraction)

@@ -1,0 +1,173 @@
+"""``python -m pdem run``: read the scene, make the output folder, run the simulation, report.
+
+Every rank runs this; only rank 0 prints and writes files. After the run, rank 0 draws
+``kinetic_energy.png`` and, for a pile under gravity, measures the angle of repose of the last
+frame (``pile.json``).
+"""
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+from pdem import __version__
+from pdem.app.errors import EXIT_OK, UsageError, agree, positive
+
+
+def main(args, out, comm) -> int:
+    """The ``run`` command on communicator ``comm``; returns the exit status (0, or 128 + the
+    signal that interrupted the step loop)."""
+    import signal
+
+    from pdem.io import CheckpointError, plot_kinetic_energy
+    from pdem.scene import load_scene
+    from pdem.engine.simulation import (Simulation, load_checkpoint_collective, restore_insertion,
+                                        run_simulation)
+
+    def read_input():
+        positive("dt", args.dt)
+        positive("duration", args.duration)
+        if args.steps is not None and args.steps < 0:
+            raise UsageError(f"--steps = {args.steps}: must be >= 0")
+        return load_scene(args.scene)
+
+    scene = agree(comm, read_input)  # every rank reads the scene file for itself
+    root = comm.rank == 0
+    say = out if root else (lambda *a, **k: None)
+    t0 = time.perf_counter()
+    ck = None
+    if args.restart is not None:
+        try:
+            ck = load_checkpoint_collective(args.restart, scene, comm)
+        except CheckpointError as exc:
+            raise UsageError(f"cannot restart: {exc}") from None
+        if args.dt is not None and args.dt != ck.state["dt"]:
+            raise UsageError(f"--dt = {args.dt:g} s differs from the checkpoint's dt = "
+                             f"{ck.state['dt']!r} s; a continuation must keep the time step "
+                             "(leave --dt out)")
+    # the time step is checked as the simulation is built (pdem.engine.startcheck: max_dt_ratio
+    # ceiling and every contact pair's impact); a refusal is a SceneError (exit 2)
+    from pdem.engine.startcheck import format_rows
+    sim = Simulation(scene, comm, dt=args.dt, log=say,
+                     restart=ck.state if ck is not None else None, force=args.force)
+    if ck is not None:
+        try:
+            restore_insertion(sim, ck.state)
+        except CheckpointError as exc:
+            raise UsageError(f"cannot restart: {args.restart}: {exc}") from None
+    setup = time.perf_counter() - t0
+    impacts = sim.impact_rows
+    bad = [r for r in impacts if not r["passed"]]
+    ts = sim.timestep
+    if args.steps is not None:
+        n_steps = args.steps
+    elif args.duration is not None:
+        n_steps = int(round(args.duration / ts.dt))
+    elif ck is not None:  # to the scene's end
+        n_steps = max(0, int(round(scene.simulation.duration / ts.dt)) - sim.step)
+    else:
+        n_steps = int(round(scene.simulation.duration / ts.dt))
+    if args.out is not None:
+        out_dir = args.out
+    elif ck is not None:
+        out_dir = Path(args.restart).parent
+    else:
+        out_dir = Path("pdem-out") / scene.name
+
+    def make_out_dir():  # rank 0 writes every output file
+        if not root:
+            return
+        try:
+            out_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise UsageError(f"--out {out_dir}: cannot create the output folder: "
+                             f"{exc.strerror or exc}") from None
+        if not os.access(out_dir, os.W_OK | os.X_OK):
+            raise UsageError(f"--out {out_dir}: the output folder is not writable")
+
+    agree(comm, make_out_dir)
+    say(f"pdem {__version__}: scene {scene.name} ({scene.source}) on {comm.size} rank(s)")
+    if ck is not None:
+        say(f"  restart from {args.restart}: step {sim.step}, t = {sim.time:.6g} s (written by "
+            f"pdem {ck.pdem_version} on {ck.ranks} rank(s))")
+        if ck.pdem_version != __version__:
+            say(f"  warning: the checkpoint was written by pdem {ck.pdem_version}, this is "
+                f"{__version__}; same layout, but the continuation may not be bit-identical")
+    say(f"  {sim.n_total_initial} particles, {len(scene.walls)} walls; contact {scene.contact.normal}/"
+        f"{scene.contact.damping}/{scene.contact.tangential}, stiffness reduction "
+        f"{scene.contact.stiffness_reduction:g}")
+    r = ts.ratios()
+    say(f"  dt = {ts.dt:.3e} s ({'auto' if ts.auto else 'given'}) = {r['rayleigh']:.3f} t_Rayleigh "
+        f"({ts.rayleigh:.3e} s), {r['hertz']:.3f} t_Hertz ({ts.hertz:.3e} s at "
+        f"{scene.simulation.max_impact_speed:g} m/s), {r['geometric']:.3f} t_geometric "
+        f"({ts.geometric:.3e} s)")
+    if impacts:
+        say(f"  impact check at {impacts[0]['speed']:g} m/s: {format_rows(impacts)}"
+            + (f"  ({len(bad)} pair(s) over the limits: running because of --force)"
+               if bad else ""))
+    for w in ts.warnings():
+        say(f"  warning: {w}")
+    say(f"  {n_steps} steps to t = {(sim.step + n_steps) * ts.dt:.4g} s; output in {out_dir}; "
+        f"setup {setup:.2f} s")
+    summary = run_simulation(sim, n_steps, out_dir, log=say, write_frames=not args.no_frames,
+                             restarted=ck is not None)
+    say(f"done: {summary.steps} steps in {summary.wall_seconds:.2f} s "
+        f"({summary.particle_steps_per_second:,.0f} particle-steps/s), {summary.particles} particles")
+    if sim.inserter is not None:  # pour insertion: requested vs inserted
+        for line in sim.inserter.summary().splitlines():
+            say(f"  {line}")
+    if summary.removed:
+        ids = summary.removed_ids
+        shown = ", ".join(str(i) for i in ids[:20]) + (" ..." if len(ids) > 20 else "")
+        say(f"  {summary.removed} particle(s) left the domain and were removed: ids {shown}")
+    if comm.size > 1:
+        say("  particles per rank at the end: " + ", ".join(str(c) for c in summary.rank_counts))
+    if root:
+        try:
+            plot_kinetic_energy([(scene.name, out_dir / "diagnostics.csv")],
+                                out_dir / "kinetic_energy.png", max_col="max_kinetic_energy",
+                                total_col="total_kinetic_energy")
+        except Exception as exc:  # the plot is a convenience; never fail a finished run on it
+            say(f"  (kinetic_energy.png not written: {exc})")
+        if not args.no_frames and "xdmf" in scene.output.formats and any(scene.simulation.gravity):
+            report_pile(scene, out_dir, say)
+        frames = {"xdmf": "particles.xmf", "vtu": "particles.pvd"}
+        shown = ", ".join(str(out_dir / frames[f]) for f in scene.output.formats)
+        say(f"  wrote {out_dir / 'diagnostics.csv'}"
+            + ("" if args.no_frames else f", {shown} (open in ParaView)"))
+        if summary.checkpoint is not None:
+            say(f"  checkpoint {summary.checkpoint} (continue with --restart "
+                f"{summary.checkpoint})")
+    if summary.interrupted:
+        name = signal.Signals(summary.interrupted).name
+        say(f"interrupted by {name} at step {sim.step} (t = {sim.time:.6g} s); checkpoint "
+            f"written to {summary.checkpoint}; continue with: python -m pdem run {args.scene} "
+            f"--restart {summary.checkpoint}")
+        return 128 + summary.interrupted
+    return EXIT_OK
+
+
+def report_pile(scene, out_dir: Path, say) -> None:
+    """Angle of repose of the final frame, per compartment (:mod:`pdem.analysis.piles`), in the
+    run summary and in pile.json. A state that is not a pile says why instead."""
+    from pdem.analysis.piles import frame_index, measure_piles
+    h5 = out_dir / "particles.h5"
+    if not h5.exists():
+        return
+    try:
+        result = measure_piles(out_dir, scene, frame_index(h5))
+    except Exception as exc:  # a convenience at the end of a finished run: never fail on it
+        say(f"  (angle of repose not measured: {exc})")
+        return
+    comps = result.get("compartments", {})
+    for key, c in comps.items():
+        c.pop("_measurement", None)
+        if "error" in c:
+            say(f"  angle of repose, {c['name']}: not measured ({c['error']})")
+        else:
+            fmt = lambda a: "-" if a is None else f"{a:.1f} deg"
+            say(f"  angle of repose, {c['name']}: left flank {fmt(c['left_angle_deg'])}, right "
+                f"flank {fmt(c['right_angle_deg'])}, mean {fmt(c['mean_angle_deg'])} "
+                f"(t = {result['time']:.3g} s)")
+    (out_dir / "pile.json").write_text(json.dumps(result, indent=2, default=float))
