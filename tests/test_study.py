@@ -1,4 +1,5 @@
-"""``python -m pdem study paper`` (pdem/study.py) and scripts/reproduce_paper.py.
+"""``python -m pdem study paper`` (pdem/app/study.py, pdem/app/study_report.py) and
+scripts/reproduce_paper.py.
 
 The end-to-end test runs the real embedded sandpile scenes for 0.002 s (2000 + 400 + 200 steps
 of 4000 particles, about 20 s); the instability path uses the small tests/scenes/dense_box.toml
