@@ -155,6 +155,15 @@ def test_bad_options_exit_2(tmp_path, args, needle):
     assert not (tmp_path / "o").exists()
 
 
+def test_study_under_an_mpi_launcher_exits_2(tmp_path, monkeypatch, capsys):
+    """The study starts its cases under mpiexec itself (--ranks); started under one, it refuses."""
+    from pdem.app import cli
+    monkeypatch.setenv("PMI_SIZE", "2")
+    assert cli.main(["study", "paper", "--out", str(tmp_path / "o")]) == 2
+    assert "without mpiexec" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
 def test_reproduce_paper_wrapper_help():
     out = subprocess.run([sys.executable, str(ROOT / "scripts" / "reproduce_paper.py"), "--help"],
                          capture_output=True, text=True, timeout=60)

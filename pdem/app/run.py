@@ -13,6 +13,7 @@ from pathlib import Path
 
 from pdem import __version__
 from pdem.app.errors import EXIT_OK, UsageError, agree, positive
+from pdem.app.text import deg
 
 
 def main(args, out, comm) -> int:
@@ -166,8 +167,7 @@ def report_pile(scene, out_dir: Path, say) -> None:
         if "error" in c:
             say(f"  angle of repose, {c['name']}: not measured ({c['error']})")
         else:
-            fmt = lambda a: "-" if a is None else f"{a:.1f} deg"
-            say(f"  angle of repose, {c['name']}: left flank {fmt(c['left_angle_deg'])}, right "
-                f"flank {fmt(c['right_angle_deg'])}, mean {fmt(c['mean_angle_deg'])} "
+            say(f"  angle of repose, {c['name']}: left flank {deg(c['left_angle_deg'])}, right "
+                f"flank {deg(c['right_angle_deg'])}, mean {deg(c['mean_angle_deg'])} "
                 f"(t = {result['time']:.3g} s)")
     (out_dir / "pile.json").write_text(json.dumps(result, indent=2, default=float))

@@ -58,7 +58,8 @@ import numpy as np
 
 from pdem import __version__
 from pdem.analysis.piles import final_state_summary, first_landing_time, frame_index, measure_piles
-from pdem.app.errors import EXIT_ERROR, EXIT_OK, UsageError
+from pdem.app.errors import EXIT_ERROR, EXIT_OK, UsageError, positive
+from pdem.app.launch import mpiexec_path
 from pdem.app.study_report import (SETTLED_COORDINATION, SETTLED_SPEED, SNAPSHOT_TIMES, write_chart,
                                    write_csv, write_report, write_snapshots)
 
@@ -113,10 +114,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args, out, comm_factory) -> int:
     """``python -m pdem study paper``; ``comm_factory`` is not used: the cases run as
     subprocesses (``--ranks``), so the study itself must not be started under mpiexec."""
-    if _mpi_world_size() > 1:
+    from decomposition import launcher_size
+
+    if (launcher_size() or 1) > 1:
         raise UsageError("run `pdem study` without mpiexec; --ranks N runs each case on N ranks")
-    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
-        raise UsageError(f"--duration = {args.duration}: must be a positive number")
+    positive("duration", args.duration)
     if args.ranks < 1:
         raise UsageError(f"--ranks = {args.ranks}: must be >= 1")
     cases = paper_cases()
@@ -128,30 +130,19 @@ def main(args, out, comm_factory) -> int:
             raise UsageError(f"--cases {args.cases!r}: unknown case(s) {', '.join(bad) or '(none)'}; "
                              f"choose from {', '.join(c.key for c in cases)}")
         cases = [c for c in cases if c.key in wanted]
-    if args.ranks > 1 and not _mpiexec().exists():
+    if args.ranks > 1 and mpiexec_path(on_path=False) is None:
         raise UsageError(f"--ranks {args.ranks}: no mpiexec next to {sys.executable}")
     out_dir = args.out if args.out is not None else Path("pdem-out") / "study-paper"
     result = run_study(out_dir, duration=args.duration, ranks=args.ranks, cases=cases, log=out)
     return EXIT_OK if result["ok"] else EXIT_ERROR
 
 
-def _mpi_world_size() -> int:
-    for var in ("PMI_SIZE", "OMPI_COMM_WORLD_SIZE", "PMIX_SIZE", "MPI_LOCALNRANKS"):
-        v = os.environ.get(var)
-        if v and v.isdigit():
-            return int(v)
-    return 1
-
-
-def _mpiexec() -> Path:
-    return Path(sys.executable).parent / "mpiexec"
-
-
 # ------------------------------------------------------------------------------------------
 # running one case
 # ------------------------------------------------------------------------------------------
 
-_RE_DONE = re.compile(r"^done: (\d+) steps in ([0-9.eE+-]+) s", re.M)
+# The run's log is the only record of its time step against t_Rayleigh and of why it stopped;
+# everything else comes from its diagnostics.csv and particles.h5.
 _RE_DT = re.compile(r"dt = ([0-9.eE+-]+) s \((?:auto|given)\) = ([0-9.eE+-]+) t_Rayleigh "
                     r"\(([0-9.eE+-]+) s\)")
 _RE_TIME = re.compile(r"t = ([0-9.eE+-]+) s")
@@ -166,7 +157,10 @@ def case_command(case: StudyCase, run_dir: Path, duration: Optional[float], rank
         # itself printed in run.log); --force lets the run show what the step does
         cmd += ["--dt", repr(float(case.dt)), "--force"]
     if ranks > 1:
-        cmd = [str(_mpiexec()), "-n", str(ranks)] + cmd
+        launcher = mpiexec_path(on_path=False)
+        if launcher is None:
+            raise FileNotFoundError(f"no mpiexec next to {sys.executable}")
+        cmd = [launcher, "-n", str(ranks)] + cmd
     return cmd
 
 
@@ -232,7 +226,6 @@ def summarize_case(case: StudyCase, run_dir: Path, log_text: str, rc: int, elaps
         res["status"] = "failed"
         tail = [ln for ln in log_text.splitlines() if ln.strip()][-3:]
         res["reason"] = (errors[-1] if errors else " / ".join(tail)) or f"exit status {rc}"
-    done = _RE_DONE.search(log_text)
     diag_path = run_dir / "diagnostics.csv"
     diag = read_diagnostics(diag_path) if diag_path.exists() else {}
     if diag and len(diag.get("time", [])):
@@ -256,9 +249,6 @@ def summarize_case(case: StudyCase, run_dir: Path, log_text: str, rc: int, elaps
             if ts <= t[-1] + 1e-9:
                 j = int(np.argmin(np.abs(t - ts)))
                 res["max_ke_at"][f"{ts:g}"] = {"time": float(t[j]), "max_ke": float(kmax[j])}
-    if done and "wall_seconds" not in res:
-        res["steps"] = int(done.group(1))
-        res["wall_seconds"] = float(done.group(2))
     if res.get("wall_seconds") and res.get("steps"):
         res["steps_per_second"] = res["steps"] / res["wall_seconds"]
         if res.get("dt") and res.get("scene_duration"):

@@ -31,3 +31,7 @@ def duration(seconds) -> str:
         return f"{seconds / 60:.1f} min"
     return f"{seconds / 3600:.2f} h"
 
+
+def deg(angle) -> str:
+    """An angle [deg] to one decimal with its unit; "-" when not measured (None)."""
+    return "-" if angle is None else f"{angle:.1f} deg"
