@@ -286,12 +286,12 @@ def run_study(out_dir: Path, duration: Optional[float] = None, ranks: int = 1, c
     results = [run_case(c, out_dir, duration, ranks, log=log) for c in cases]
     by_key = {r["key"]: r for r in results}
     files = write_chart(out_dir, results)
-    scene = None
+    scene = None  # the box and walls the snapshots draw: every case's scene has the same
     for c in cases:
         try:
             scene = load_scene(c.scene)
             break
-        except Exception:  # noqa: BLE001
+        except Exception:  # noqa: BLE001 - its case's summary already says why (scene_error)
             continue
     snapshots = write_snapshots(out_dir, results, scene) if scene is not None else []
     files["snapshots"] = [s["file"] for s in snapshots]
