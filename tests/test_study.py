@@ -1,4 +1,5 @@
-"""``python -m pdem study paper`` (pdem/study.py) and scripts/reproduce_paper.py.
+"""``python -m pdem study paper`` (pdem/app/study.py, pdem/app/study_report.py) and
+scripts/reproduce_paper.py.
 
 The end-to-end test runs the real embedded sandpile scenes for 0.002 s (2000 + 400 + 200 steps
 of 4000 particles, about 20 s); the instability path uses the small tests/scenes/dense_box.toml
@@ -151,6 +152,15 @@ def test_bad_options_exit_2(tmp_path, args, needle):
                          capture_output=True, text=True, cwd=tmp_path, timeout=60)
     assert out.returncode == 2, out.stderr
     assert needle in out.stderr and "Traceback" not in out.stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_study_under_an_mpi_launcher_exits_2(tmp_path, monkeypatch, capsys):
+    """The study starts its cases under mpiexec itself (--ranks); started under one, it refuses."""
+    from pdem.app import cli
+    monkeypatch.setenv("PMI_SIZE", "2")
+    assert cli.main(["study", "paper", "--out", str(tmp_path / "o")]) == 2
+    assert "without mpiexec" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
 
 
