@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Reproduce the reference study (Gemeli, Casarin & Trentin 2023): initial vs reduction 1.
 
-A thin wrapper around ``python -m pdem study paper`` (pdem/study.py, ``run_study``): the same
+A thin wrapper around ``python -m pdem study paper`` (pdem/app/study.py, ``run_study``): the same
 options, the same report folder, the same exit status.
 
     python scripts/reproduce_paper.py [--duration T] [--ranks N] [--out DIR] [--cases ...]
