@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 from pdem.engine import startcheck as ic
-from pdem.app import sweep as sw
+from pdem.app import sweep_impacts as sw
 from pdem.engine import impacts
 from pdem.core.damping import damping_ratio_for_restitution, restitution_of_damping
 from pdem.engine.startcheck import TimeStepError

@@ -237,8 +237,7 @@ def test_frames_ordered_by_integer_step_across_the_million(tmp_path):
     """From step 10**6 on the group names have 7 digits and sort before the 6-digit ones as text;
     every reader of frames must still take them in step order (the full sandpile ends at exactly
     10**6 steps)."""
-    from pdem.analysis.piles import frame_index
-    from pdem.app.sweep import _last_frame
+    from pdem.analysis.piles import frame_index, read_frame
 
     steps = [999990, 999999, 1000000, 1000010]
     w = XdmfParticleWriter(tmp_path)
@@ -255,7 +254,8 @@ def test_frames_ordered_by_integer_step_across_the_million(tmp_path):
     assert [f["time"] for f in frames] == [s * 5e-6 for s in steps]
     assert [f[0] for f in w.frames] == steps
     assert [g for g, _, _ in frame_index(tmp_path / "particles.h5")] == [f["group"] for f in frames]
-    pos, radius = _last_frame(tmp_path)
+    last = read_frame(tmp_path / "particles.h5", frame_index(tmp_path / "particles.h5")[-1][0])
+    pos, radius = last["position"], last["radius"]
     assert np.all(pos[:, 0] == 1000010) and radius.shape == (3,)
     grids = parse_xmf(tmp_path / "particles.xmf")
     assert [g.get("Name") for g in grids] == [f"step_{s:06d}" for s in steps]

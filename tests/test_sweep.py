@@ -1,4 +1,5 @@
-"""``python -m pdem sweep`` (pdem.app.sweep): option parsing, micro-benchmarks, outputs, MPI path."""
+"""``python -m pdem sweep`` (pdem.app.sweep, sweep_impacts, sweep_runs, sweep_report and
+pdem.analysis.tradeoff): option parsing, micro-benchmarks, outputs, MPI path."""
 from __future__ import annotations
 
 import csv
@@ -8,7 +9,9 @@ import sys
 
 import pytest
 
+from pdem.analysis import tradeoff
 from pdem.app import sweep as sw
+from pdem.app import sweep_impacts, sweep_report, sweep_runs
 from pdem.engine import impacts
 from pdem.engine.simulation import Simulation
 from pdem.scene import load_scene, parse_scene
@@ -93,7 +96,7 @@ def test_parse_steps_and_list():
 
 def test_pareto_front():
     pts = [(1.0, 0.5), (2.0, 0.1), (3.0, 0.2), (0.5, 0.9), (4.0, 0.01)]
-    assert sw.pareto_front(pts) == [3, 0, 1, 4]
+    assert tradeoff.pareto_front(pts) == [3, 0, 1, 4]
 
 
 # ------------------------------------------------------------------------------------------
@@ -115,11 +118,11 @@ TOL = {"restitution": 0.01, "overlap": 0.01, "angle": 1.0}
 
 
 def test_tolerance_limits_are_inclusive_and_each_failure_is_named():
-    ok, failed = sw.check_tolerance({**make_row(1, 1e-6, 10), "angle_error": 1.0,
+    ok, failed = tradeoff.check_tolerance({**make_row(1, 1e-6, 10), "angle_error": 1.0,
                                      "max_overlap_ratio": 0.01, "restitution_error": 0.01,
                                      "tangential_restitution_error": 0.0}, TOL)
     assert ok and failed == []
-    ok, failed = sw.check_tolerance({**make_row(1, 1e-6, 10), "angle_error": 1.5,
+    ok, failed = tradeoff.check_tolerance({**make_row(1, 1e-6, 10), "angle_error": 1.5,
                                      "max_overlap_ratio": 0.02, "restitution_error": 0.0101,
                                      "tangential_restitution_error": 0.0}, TOL)
     assert not ok
@@ -128,22 +131,22 @@ def test_tolerance_limits_are_inclusive_and_each_failure_is_named():
 
 def test_unstable_rows_fail_whatever_their_numbers():
     base = {"angle_error": 0.0, "max_overlap_ratio": 0.001, "tangential_restitution_error": 0.0}
-    ok, failed = sw.check_tolerance({**make_row(1, 1e-6, 1, stable=False), **base}, TOL)
+    ok, failed = tradeoff.check_tolerance({**make_row(1, 1e-6, 1, stable=False), **base}, TOL)
     assert not ok and failed == ["scene unstable"]
-    ok, failed = sw.check_tolerance({**make_row(1, 1e-6, 1, impacts_stable=False), **base}, TOL)
+    ok, failed = tradeoff.check_tolerance({**make_row(1, 1e-6, 1, impacts_stable=False), **base}, TOL)
     assert not ok and failed == ["impacts stopped by the monitor"]
 
 
 def test_unmeasured_values():
     """A NaN criterion fails the row, except an angle that was never measured (no pile)."""
     base = {"max_overlap_ratio": 0.001, "tangential_restitution_error": 0.0}
-    ok, failed = sw.check_tolerance({**make_row(1, 1e-6, 1, restitution_error=math.nan),
+    ok, failed = tradeoff.check_tolerance({**make_row(1, 1e-6, 1, restitution_error=math.nan),
                                      "angle_error": 0.0, **base}, TOL)
     assert not ok and failed == ["restitution not measured"]
-    ok, _ = sw.check_tolerance({**make_row(1, 1e-6, 1, angle_of_repose=math.nan),
+    ok, _ = tradeoff.check_tolerance({**make_row(1, 1e-6, 1, angle_of_repose=math.nan),
                                 "angle_error": math.nan, **base}, TOL)
     assert ok
-    ok, failed = sw.check_tolerance({**make_row(1, 1e-6, 1), "angle_error": math.nan, **base}, TOL)
+    ok, failed = tradeoff.check_tolerance({**make_row(1, 1e-6, 1), "angle_error": math.nan, **base}, TOL)
     assert not ok and failed == ["angle not measured"]
 
 
@@ -153,9 +156,9 @@ def test_recommendation_is_the_fastest_row_within_tolerance():
             make_row(10, 1e-5, 4.0, restitution_error=0.5),             # faster, e off by 50 %
             make_row(100, 2e-5, 2.0, stable=False),                     # fastest, unstable
             make_row(10, 2e-6, 9.0, angle_of_repose=32.0)]              # angle off by 2 deg
-    sw.finalize(rows, TOL)
+    tradeoff.finalize(rows, TOL)
     assert [r["within_tolerance"] for r in rows] == [True, True, False, False, False]
-    best = sw.recommend(rows)
+    best = tradeoff.recommend(rows)
     assert (best["reduction"], best["dt"]) == (10, 5e-6)
     assert best["speedup"] == pytest.approx(100.0 / 8.0)
     assert rows[3]["speedup"] != rows[3]["speedup"]                      # NaN: unstable
@@ -166,22 +169,22 @@ def test_recommendation_at_a_tighter_tolerance_moves_to_the_finer_step():
     rows = [make_row(1, 1e-6, 100.0, restitution_error=0.0001),
             make_row(10, 5e-6, 8.0, restitution_error=0.004),
             make_row(10, 2e-6, 20.0, restitution_error=0.001)]
-    sw.finalize(rows, TOL)
-    assert sw.recommend(rows)["dt"] == 5e-6
-    sw.finalize(rows, {**TOL, "restitution": 0.002})
-    assert sw.recommend(rows)["dt"] == 2e-6
-    sw.finalize(rows, {**TOL, "restitution": 0.00005})
-    assert sw.recommend(rows) is None
+    tradeoff.finalize(rows, TOL)
+    assert tradeoff.recommend(rows)["dt"] == 5e-6
+    tradeoff.finalize(rows, {**TOL, "restitution": 0.002})
+    assert tradeoff.recommend(rows)["dt"] == 2e-6
+    tradeoff.finalize(rows, {**TOL, "restitution": 0.00005})
+    assert tradeoff.recommend(rows) is None
 
 
 def test_recommendation_ties_and_no_scene():
     rows = [make_row(10, 5e-6, 8.0), make_row(1, 2e-6, 8.0), make_row(1, 1e-6, 8.0)]
-    sw.finalize(rows, TOL)
-    best = sw.recommend(rows)
+    tradeoff.finalize(rows, TOL)
+    best = tradeoff.recommend(rows)
     assert (best["reduction"], best["dt"]) == (1, 1e-6)   # equal times: real material, finer step
     rows = [make_row(1, 1e-6, math.nan), make_row(10, 5e-6, math.nan)]   # --no-scene
-    sw.finalize(rows, TOL)
-    assert all(r["within_tolerance"] for r in rows) and sw.recommend(rows) is None
+    tradeoff.finalize(rows, TOL)
+    assert all(r["within_tolerance"] for r in rows) and tradeoff.recommend(rows) is None
 
 
 def test_markdown_names_the_recommended_setting(tmp_path):
@@ -190,16 +193,16 @@ def test_markdown_names_the_recommended_setting(tmp_path):
     for r in rows:
         r.update(restitution_error_pp=r["restitution_error"], restitution_error_pw=0.0,
                  particle_steps_per_second=1e6, reason="")
-    sw.finalize(rows, TOL)
+    tradeoff.finalize(rows, TOL)
     scene = parse_scene(SMALL_SCENE, name="small")
-    md = sw.write_markdown(rows, tmp_path / "sweep.md", scene=scene, command="pdem sweep",
-                           tol=TOL, shortened="", notes=[])
+    md = sweep_report.write_markdown(rows, tmp_path / "sweep.md", scene=scene, command="pdem sweep",
+                           tol=TOL, shortened="", notes=[], impact_speed=3.0)
     assert ("Fastest setting within the tolerances: **reduction 10, dt = 5e-06 s (1 t_R)**: "
             "8.0 s, 12.5x the full model") in md
 
 
 def test_scene_text_with_reduction_round_trips():
-    text = sw.scene_text_with_reduction("sandpile", 7)
+    text = sweep_runs.scene_text_with_reduction("sandpile", 7)
     a, b = parse_scene(text, name="sandpile"), load_scene("sandpile")
     assert a.contact.stiffness_reduction == 7.0
     assert a.materials == b.materials and a.walls == b.walls and a.particles == b.particles
@@ -217,12 +220,12 @@ def setup():
 
 def test_rayleigh_time_scales_with_reduction():
     scene = load_scene("sandpile")
-    assert sw.rayleigh_time(scene, 1) == pytest.approx(1.657e-6, rel=1e-3)   # paper.md
-    assert sw.rayleigh_time(scene, 10) == pytest.approx(5.24e-6, rel=1e-3)
+    assert sweep_impacts.rayleigh_time(scene, 1) == pytest.approx(1.657e-6, rel=1e-3)   # paper.md
+    assert sweep_impacts.rayleigh_time(scene, 10) == pytest.approx(5.24e-6, rel=1e-3)
 
 
 def test_micro_benchmarks_fine_step(setup):
-    row = sw.micro_benchmarks(setup, 10.0, 0.2 * 5.24e-6)
+    row = sweep_impacts.micro_benchmarks(setup, 10.0, 0.2 * 5.24e-6)
     assert row["impacts_stable"]
     assert row["restitution_error"] < 0.005
     assert row["steps_per_contact"] >= 15
@@ -233,7 +236,7 @@ def test_micro_benchmarks_fine_step(setup):
     # sphere sticks before it leaves (that bound is above 0), so the velocity reverses: beta > 0
     it = setup["pw"]
     sliding = 3.5 * it.friction * (1 + row["restitution_pw"]) / math.tan(
-        math.radians(sw.OBLIQUE_ANGLE_DEG)) - 1
+        math.radians(sweep_impacts.OBLIQUE_ANGLE_DEG)) - 1
     assert sliding > 0
     assert 0 < row["tangential_restitution"] < sliding
 
@@ -248,7 +251,7 @@ def test_oblique_impact_in_gross_sliding_matches_the_closed_form(setup, angle):
     Maw, Barber & Fawcett 1976, Wear 38:101-114, the large-angle limit), e the measured normal
     restitution."""
     it = setup["pw"]
-    dt = 0.2 * sw.rayleigh_time(load_scene("sandpile"), 10.0)
+    dt = 0.2 * sweep_impacts.rayleigh_time(load_scene("sandpile"), 10.0)
     res = impacts.run_impact(impacts.impact_scene_text(setup, 10.0, dt, "pw", angle_deg=angle), "pw",
                              Simulation)
     assert res["stable"]
@@ -261,7 +264,7 @@ def test_oblique_impact_in_gross_sliding_matches_the_closed_form(setup, angle):
 def test_micro_benchmarks_paper_step_is_flagged(setup):
     """The paper's reduced case (E/10, dt = 1e-5 s = 1.9 t_R): the monitor stops the head-on
     impact; measured without it, e is far off (about 1.5 instead of 0.98)."""
-    row = sw.micro_benchmarks(setup, 10.0, 1e-5)
+    row = sweep_impacts.micro_benchmarks(setup, 10.0, 1e-5)
     assert not row["impacts_stable"]
     assert "energy rose" in row["_micro_reason"]
     assert row["restitution_error"] > 0.2
