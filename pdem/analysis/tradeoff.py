@@ -12,7 +12,8 @@ import math
 import numpy as np
 
 __all__ = ["PAPER_FULL_DT", "PAPER_REDUCED_DT", "PAPER_REDUCTION", "is_nan", "check_tolerance",
-           "pareto_front", "finalize", "recommend", "reference_full"]
+           "pareto_front", "finalize", "recommend", "reference_full", "SEED_QUANTITIES",
+           "member_values", "summarize_members", "stats_reference", "compare_to_reference"]
 
 PAPER_FULL_DT = 1e-6      # the paper's "initial" configuration (real moduli)
 PAPER_REDUCED_DT = 1e-5   # the paper's "reduction 1" (E, G / 10)
@@ -106,3 +107,68 @@ def reference_full(rows: list):
     pool = paper or cands
     stable = [r for r in pool if r["stable"] and not is_nan(r["wall_seconds"])]
     return min(stable or pool, key=lambda r: r["dt"]) if pool else None
+
+
+# ------------------------------------------------------------------------------------------
+# seed ensembles
+# ------------------------------------------------------------------------------------------
+
+SEED_QUANTITIES = ("angle_of_repose", "packing_fraction", "time_to_rest",
+                   "final_max_kinetic_energy", "removed", "wall_seconds",
+                   "particle_steps_per_second")
+COMPARTMENT_QUANTITIES = ("angle", "left_angle", "right_angle", "packing_fraction")
+
+
+def member_values(members: list) -> dict:
+    """``{quantity: [value per stable member]}`` of :data:`SEED_QUANTITIES` and, per
+    compartment ``key``, ``key_angle``, ``key_left_angle``, ``key_right_angle`` and
+    ``key_packing_fraction``. A member stopped as unstable has no pile: it is left out."""
+    stable = [m for m in members if m.get("stable", True)]
+    values = {q: [float(m.get(q, math.nan)) for m in stable] for q in SEED_QUANTITIES}
+    keys = []
+    for m in members:
+        keys += [k for k in m.get("compartments", {}) if k not in keys]
+    for key in keys:
+        for q in COMPARTMENT_QUANTITIES:
+            values[f"{key}_{q}"] = [float(m.get("compartments", {}).get(key, {}).get(q, math.nan))
+                                    for m in stable]
+    return values
+
+
+def summarize_members(members: list, level: float = 0.95) -> dict:
+    """Per quantity of :func:`member_values`: ``<q>_mean`` and ``<q>_ci95`` (the Student-t
+    half-width over the seeds, df = n - 1: :func:`pdem.analysis.statistics.mean_ci`), plus
+    ``seeds`` (members run) and ``_values`` (the values, for :func:`compare_to_reference`)."""
+    from pdem.analysis.statistics import mean_ci
+    values = member_values(members)
+    out = {"seeds": len(members), "_values": values}
+    for q, xs in values.items():
+        ci = mean_ci(xs, level)
+        out[f"{q}_mean"] = ci.mean
+        out[f"{q}_ci95"] = ci.half
+    return out
+
+
+def stats_reference(rows: list):
+    """The reference of the seed comparison: the stiffest (smallest reduction), finest (smallest
+    dt) setting that measured an angle of repose; None if none did."""
+    measured = [r for r in rows if not is_nan(r.get("angle_of_repose_mean"))]
+    return min(measured, key=lambda r: (r["reduction"], r["dt"])) if measured else None
+
+
+def compare_to_reference(rows: list, level: float = 0.95) -> None:
+    """Adds ``angle_difference`` (mean angle minus the reference's, deg), its Welch half-width
+    ``angle_difference_ci95``, ``angle_detectable_difference`` (80 % power at 5 %:
+    :func:`pdem.analysis.statistics.detectable_difference`) and ``verdict`` to every row."""
+    from pdem.analysis.statistics import detectable_difference, verdict, welch
+    ref = stats_reference(rows)
+    for r in rows:
+        r["angle_difference"] = r["angle_difference_ci95"] = math.nan
+        r["angle_detectable_difference"] = math.nan
+        if ref is None or is_nan(r.get("angle_of_repose_mean")):
+            r["verdict"] = "not measured"
+            continue
+        d = welch(r["_values"]["angle_of_repose"], ref["_values"]["angle_of_repose"], level)
+        r["angle_difference"], r["angle_difference_ci95"] = d.diff, d.half
+        r["angle_detectable_difference"] = detectable_difference(d.se, d.df, level)
+        r["verdict"] = "reference" if r is ref else verdict(d.diff, d.half, "deg", level)

@@ -15,35 +15,44 @@ micro-benchmarks, at the scene's particle material, radius, interactions, contac
       KE_after / KE_before - 1; > 0 is energy created by the integrator);
     * the tangential restitution -u_t'/u_t of the contact point of an oblique wall impact at 20 deg
       from the normal, and its absolute difference to the finest setting of the sweep;
-the scene itself (optionally shortened by ``--duration``): wall time of the stepping loop,
-particle-steps/s, final maximum kinetic energy, maximum overlap ratio, angle of repose (through
-``pdem.analysis.piles.measure_piles`` on the last frame: the main compartment's pile, see
-``pdem.analysis.settled``), and whether it stayed stable (pdem's
-stability monitor raised ``InstabilityError``: stable = False with the reason). A setting that
+the scene itself, ``--seeds N`` times (members, pdem.app.sweep_members: member k has every
+inlet's and generated block's seed + k; each a ``pdem run`` subprocess, ``mpiexec -n M`` with
+``--ranks M``, in ``runs/<setting>/seed<k>``, resumable), to the scene's duration unless
+``--duration``: per member the wall time of the stepping loop, particle-steps/s, final maximum
+kinetic energy, maximum overlap ratio, particles removed, time to rest, and from the last frame
+the angle of repose per compartment and flank (``pdem.analysis.piles.measure_piles``) and the
+packing fraction (``pdem.analysis.settled``); per setting their mean and 95 % Student-t
+half-width over the seeds, and the angle's Welch difference to the reference setting (the
+stiffest, finest) with a verdict and the smallest difference N seeds detect
+(``pdem.analysis.tradeoff``, ``pdem.analysis.statistics``). The single-run columns
+(``angle_of_repose``, ``wall_seconds`` ...) hold the means; ``stable`` is False when the
+stability monitor stopped any member (``InstabilityError``, exit 3), with the reason. A setting that
 pdem's start-up check of the time step refuses (pdem.engine.startcheck: the max_dt_ratio ceiling or
 an impact of some contact pair of the scene off by more than max_restitution_error, or creating
 energy) is recorded as refused = True with the refusal as its reason, and its scene part is not
 run; its micro-benchmark columns still show what the step does to an impact.
 
 Modules: this one parses the arguments and runs the settings; ``pdem.app.sweep_impacts`` the
-micro-benchmarks, ``pdem.app.sweep_runs`` the scene part, ``pdem.analysis.tradeoff`` the
-tolerance checks, Pareto front and recommendation, ``pdem.app.sweep_report`` the outputs.
+micro-benchmarks, ``pdem.app.sweep_members`` the scene runs (members), ``pdem.analysis.tradeoff``
+the tolerance checks, Pareto front, recommendation and seed statistics, ``pdem.app.sweep_report``
+the csv and markdown, ``pdem.app.sweep_figures`` the pictures.
 
-Outputs in ``--out``: ``sweep.csv`` (one row per setting), ``sweep.png`` (cost against error with
-the Pareto front), ``sweep.md`` (recommendation, the cost in accuracy of every coarser step, and
-the paragraph for the README on the paper's configuration), and ``runs/<setting>/`` with each
-scene run's diagnostics.csv.
+Outputs in ``--out``: ``sweep.csv`` (one row per setting), ``sweep.md`` (recommendation, the seed
+statistics, the cost in accuracy of every coarser step, and the paragraph for the README on the
+paper's configuration), the pictures ``sweep.png``, ``angle.png``, ``pareto.png``,
+``kinetic_energy.png``, ``piles.png`` (pdem.app.sweep_figures), and ``runs/<setting>/seed<k>/``,
+each member's run folder.
 """
 from __future__ import annotations
 
 import math
 from pathlib import Path
 
-from pdem.analysis.tradeoff import finalize
+from pdem.analysis.tradeoff import compare_to_reference, finalize, summarize_members
 from pdem.app.sweep_impacts import micro_benchmarks, rayleigh_time, start_up_refusal
-from pdem.app.sweep_report import fmt, paper_paragraph, short, plot, write_csv, write_markdown
-from pdem.app.sweep_runs import (REFUSED_NOTE, MemberError, not_run, run_scene_inprocess,
-                                 run_scene_mpi)
+from pdem.app.sweep_members import REST_KINETIC_ENERGY, MemberError, member_doc, run_member
+from pdem.app.sweep_figures import plot, plot_angle, plot_kinetic_energy, plot_piles, plot_pareto
+from pdem.app.sweep_report import fmt, paper_paragraph, short, write_csv, write_markdown
 from pdem.engine.impacts import benchmark_setup
 
 DEFAULT_TOLERANCE = "restitution=1%,overlap=1%,angle=1deg"
@@ -56,8 +65,20 @@ TOLERANCE_KEYS = {
 }
 
 
+REFUSED_NOTE = "scene not run where pdem refuses the step at start-up"
+
+
 class SweepError(Exception):
     """Bad sweep input (the CLI turns it into exit 2)."""
+
+
+def not_run(note: str) -> dict:
+    """The scene columns of a setting whose scene part is not run (``note`` says why)."""
+    return {"scene_steps": 0, "wall_seconds": math.nan, "stable_scene": True,
+            "reason_scene": "", "angle_of_repose": math.nan, "angle_note": note,
+            "particle_steps_per_second": math.nan, "final_max_kinetic_energy": math.nan,
+            "max_overlap_ratio_scene": math.nan, "removed": 0, "scene_time": math.nan,
+            "seeds": 0}
 
 
 def add_arguments(parser) -> None:
@@ -73,7 +94,17 @@ def add_arguments(parser) -> None:
     parser.add_argument("--duration", type=float, default=None,
                         help="simulated seconds of the scene part (default: the scene's duration)")
     parser.add_argument("--ranks", type=int, default=1,
-                        help="run the scene part under mpiexec -n N (default 1: in-process)")
+                        help="run each member under mpiexec -n N (default 1: serial)")
+    parser.add_argument("--seeds", type=int, default=1,
+                        help="members per setting: member k runs the scene with every inlet's "
+                             "and generated block's seed + k (default 1: the scene itself)")
+    parser.add_argument("--rest-ke", type=float, default=REST_KINETIC_ENERGY,
+                        help="at rest once the largest particle kinetic energy stays below this "
+                             f"[J] (default {REST_KINETIC_ENERGY:g})")
+    parser.add_argument("--adopt", action="append", default=[], metavar="SETTING=DIR",
+                        help="take the members of SETTING (e.g. r1_dt1e-06) from DIR/seed<k> "
+                             "(folders started by hand with pdem run; their scene.toml must "
+                             "parse to the member's scene); repeatable")
     parser.add_argument("--tolerance", default=DEFAULT_TOLERANCE,
                         help="acceptance limits, e.g. restitution=1%%,overlap=1%%,angle=1deg "
                              "(also energy=, tangential=); default " + DEFAULT_TOLERANCE.replace("%", "%%"))
@@ -157,11 +188,64 @@ def parse_tolerance(text: str) -> dict:
     return tol
 
 
+def setting_label(reduction: float, dt: float) -> str:
+    """The folder name of a setting under ``OUT/runs``: ``r<reduction>_dt<dt>``."""
+    return f"r{reduction:g}_dt{dt:.3g}".replace("+", "")
+
+
+def parse_adopt(items) -> dict:
+    """``["r1_dt1e-06=DIR", ...]`` -> {label: Path(DIR)}: the setting's members are
+    DIR/seed<k> instead of OUT/runs/<label>/seed<k>."""
+    out = {}
+    for item in items or ():
+        label, sep, folder = str(item).partition("=")
+        if not sep or not label.strip() or not folder.strip():
+            raise SweepError(f"--adopt {item!r}: expected SETTING=DIR, e.g. r1_dt1e-06=runs/initial")
+        out[label.strip()] = Path(folder.strip())
+    return out
+
+
+def run_setting(source: str, row: dict, *, seeds: int, duration, ranks: int, folder: Path,
+                rest_threshold: float, log) -> dict:
+    """The scene columns of one setting from its ``seeds`` members (pdem.app.sweep_members):
+    the per-seed means and 95 % half-widths (pdem.analysis.tradeoff.summarize_members), and
+    the columns of a single run (angle, wall time, final max KE ...: their means)."""
+    members = []
+    for k in range(seeds):
+        doc = member_doc(source, row["reduction"], row["dt"], k, duration)
+        m = run_member(doc, folder / f"seed{k}", ranks=ranks, log=log,
+                       rest_threshold=rest_threshold)
+        log(f"    seed {k}{' (done before)' if m['resumed'] == 'done' else ''}: angle "
+            f"{fmt(m['angle_of_repose'], '.2f')} deg, packing {fmt(m['packing_fraction'], '.3f')}, "
+            f"rest at {fmt(m['time_to_rest'], '.3g')} s, wall {fmt(m['wall_seconds'], '.1f')} s"
+            + ("" if m["stable"] else f", unstable ({short(m['reason'])})"))
+        members.append(m)
+    col = summarize_members(members)
+    unstable = [m for m in members if not m["stable"]]
+    notes = [m["angle_note"] for m in members if m.get("angle_note")]
+    col.update(scene_steps=max(m["steps"] for m in members),
+               scene_time=max(m["time"] for m in members),
+               wall_seconds=col["wall_seconds_mean"],
+               particle_steps_per_second=col["particle_steps_per_second_mean"],
+               final_max_kinetic_energy=col["final_max_kinetic_energy_mean"],
+               max_overlap_ratio_scene=max(m["max_overlap_ratio"] for m in members),
+               removed=max(m["removed"] for m in members),
+               angle_of_repose=col["angle_of_repose_mean"],
+               angle_note=notes[0] if notes else "", stable_scene=not unstable,
+               reason_scene=unstable[0]["reason"] if unstable else "", _members=members,
+               _folder=folder)
+    return col
+
+
 def sweep(scene_source: str, reductions, steps, *, duration=None, ranks=1, tol=None,
-          out_dir: Path, run_scene=True, log=print) -> list:
+          out_dir: Path, run_scene=True, seeds: int = 1, adopt=None,
+          rest_threshold: float = REST_KINETIC_ENERGY, log=print) -> tuple:
+    """Every setting of ``reductions`` x ``steps``: micro-benchmarks, the start-up check, and
+    (``run_scene``) ``seeds`` members each; returns ``(rows, scene, notes, impact speed)``."""
     from pdem.scene import load_scene
     scene = load_scene(scene_source)
     tol = parse_tolerance(DEFAULT_TOLERANCE) if tol is None else tol
+    adopt = adopt or {}
     setup = benchmark_setup(scene)
     out_dir.mkdir(parents=True, exist_ok=True)
     T = duration if duration is not None else scene.simulation.duration
@@ -173,21 +257,19 @@ def sweep(scene_source: str, reductions, steps, *, duration=None, ranks=1, tol=N
             dt = value * t_r if kind == "fraction" else value
             row = {"reduction": float(red), "dt": float(dt), "dt_fraction": dt / t_r,
                    "t_rayleigh": t_r}
-            tag = f"r{red:g}_dt{dt:.3g}".replace("+", "")
+            tag = setting_label(red, dt)
             log(f"sweep: reduction {red:g}, dt = {dt:.3g} s ({dt / t_r:.3g} t_R): impacts ...")
             row.update(micro_benchmarks(setup, red, dt))
-            n_steps = max(1, int(round(T / dt)))
             refusal = start_up_refusal(scene, red, dt)
             if refusal:
                 log(f"  refused at start-up: {short(refusal)}")
                 col = dict(not_run(REFUSED_NOTE), refused_scene=refusal)
             elif run_scene:
-                log(f"  scene {scene.name}: {n_steps} steps to t = {n_steps * dt:.4g} s ...")
-                if ranks > 1:
-                    col = run_scene_mpi(scene_source, scene, red, dt, n_steps,
-                                        out_dir / "runs" / tag, ranks)
-                else:
-                    col = run_scene_inprocess(scene, red, dt, n_steps, out_dir / "runs" / tag)
+                log(f"  scene {scene.name}: {seeds} member(s) of {max(1, int(round(T / dt)))} "
+                    f"steps to t = {T:.4g} s ...")
+                col = run_setting(scene_source, row, seeds=seeds, duration=duration, ranks=ranks,
+                                  folder=adopt.get(tag, out_dir / "runs" / tag),
+                                  rest_threshold=rest_threshold, log=log)
             else:
                 col = not_run("scene not run (--no-scene)")
             refused = col.pop("refused_scene", "")
@@ -211,6 +293,7 @@ def sweep(scene_source: str, reductions, steps, *, duration=None, ranks=1, tol=N
             rows.append(row)
     rows.sort(key=lambda r: (r["reduction"], r["dt"]))
     finalize(rows, tol)
+    compare_to_reference(rows)
     return rows, scene, notes, setup["speed"]
 
 
@@ -224,13 +307,19 @@ def main(args, out, comm_factory) -> int:
             raise SweepError(f"--duration = {args.duration}: must be a positive number")
         if args.ranks < 1:
             raise SweepError(f"--ranks = {args.ranks}: must be >= 1")
+        if args.seeds < 1:
+            raise SweepError(f"--seeds = {args.seeds}: must be >= 1")
+        if not (math.isfinite(args.rest_ke) and args.rest_ke > 0):
+            raise SweepError(f"--rest-ke = {args.rest_ke}: must be a positive energy [J]")
+        adopt = parse_adopt(args.adopt)
     except SweepError as exc:
         raise UsageError(str(exc)) from None
     out_dir = args.out if args.out is not None else Path("pdem-out") / f"sweep-{Path(args.scene).stem}"
     try:
         rows, scene, notes, speed = sweep(args.scene, reductions, steps, duration=args.duration,
-                                   ranks=args.ranks, tol=tol, out_dir=out_dir,
-                                   run_scene=not args.no_scene, log=out)
+                                          ranks=args.ranks, tol=tol, out_dir=out_dir,
+                                          run_scene=not args.no_scene, seeds=args.seeds,
+                                          adopt=adopt, rest_threshold=args.rest_ke, log=out)
     except (SweepError, MemberError) as exc:
         raise UsageError(str(exc)) from None
     shortened = ""
@@ -243,15 +332,27 @@ def main(args, out, comm_factory) -> int:
         [args.scene, "--reduction", args.reduction, "--dt-fraction", args.dt_fraction]
         + (["--duration", f"{args.duration:g}"] if args.duration is not None else [])
         + (["--ranks", str(args.ranks)] if args.ranks != 1 else [])
+        + (["--seeds", str(args.seeds)] if args.seeds != 1 else [])
+        + (["--rest-ke", f"{args.rest_ke:g}"] if args.rest_ke != REST_KINETIC_ENERGY else [])
+        + [f"--adopt={k}={v}" for k, v in adopt.items()]
         + (["--no-scene"] if args.no_scene else [])
         + ["--tolerance", args.tolerance, "--out", str(out_dir)])
     write_csv(rows, out_dir / "sweep.csv")
-    try:
-        plot(rows, out_dir / "sweep.png")
-    except Exception as exc:  # noqa: BLE001 - the chart is a convenience
-        notes.append(f"sweep.png not written: {type(exc).__name__}: {exc}")
+    written = [out_dir / "sweep.csv"]
+    pictures = [("sweep.png", lambda p: plot(rows, p) is None), ("angle.png", lambda p: plot_angle(rows, p)),
+                ("pareto.png", lambda p: plot_pareto(rows, p)),
+                ("kinetic_energy.png", lambda p: plot_kinetic_energy(rows, p)),
+                ("piles.png", lambda p: plot_piles(rows, scene, p))]
+    for name, draw in pictures:
+        try:
+            if draw(out_dir / name):
+                written.append(out_dir / name)
+        except Exception as exc:  # noqa: BLE001 - the charts are a convenience
+            notes.append(f"{name} not written: {type(exc).__name__}: {exc}")
     write_markdown(rows, out_dir / "sweep.md", scene=scene, command=command, tol=tol,
-                   shortened=shortened, notes=notes, impact_speed=speed)
-    out(f"wrote {out_dir / 'sweep.csv'}, {out_dir / 'sweep.png'}, {out_dir / 'sweep.md'}")
+                   shortened=shortened, notes=notes, impact_speed=speed,
+                   rest_threshold=args.rest_ke)
+    written.append(out_dir / "sweep.md")
+    out("wrote " + ", ".join(str(p) for p in written))
     out(paper_paragraph(rows, scene.name, shortened, speed))
     return 0

@@ -1,6 +1,6 @@
-"""The sweep's report: ``sweep.csv`` (one row per setting), ``sweep.png`` (cost against error
-with the Pareto front) and ``sweep.md`` (the recommendation, what every coarser step costs, and
-the paragraph for the README on the paper's configuration)."""
+"""The sweep's tables: ``sweep.csv`` (one row per setting) and ``sweep.md`` (the recommendation,
+the seed statistics against the reference, what every coarser step costs, and the paragraph for
+the README on the paper's configuration). The pictures: :mod:`pdem.app.sweep_figures`."""
 from __future__ import annotations
 
 import csv
@@ -9,11 +9,11 @@ from pathlib import Path
 
 import numpy as np
 
-from pdem.analysis.tradeoff import (PAPER_REDUCED_DT, PAPER_REDUCTION, is_nan, pareto_front,
-                                    recommend, reference_full)
+from pdem.analysis.tradeoff import (PAPER_REDUCED_DT, PAPER_REDUCTION, is_nan, recommend,
+                                    reference_full, stats_reference)
 from pdem.app.sweep_impacts import OBLIQUE_ANGLE_DEG
 
-__all__ = ["COLUMNS", "fmt", "short", "write_csv", "plot", "paper_paragraph", "write_markdown"]
+__all__ = ["COLUMNS", "SEED_COLUMNS", "csv_columns", "fmt", "short", "write_csv", "paper_paragraph", "write_markdown"]
 
 COLUMNS = [
     "reduction", "dt_fraction", "dt", "t_rayleigh", "steps_per_contact",
@@ -26,6 +26,28 @@ COLUMNS = [
     "angle_error", "max_overlap_ratio", "stable", "refused", "speedup", "within_tolerance",
     "reason",
 ]
+# per-seed statistics (pdem.analysis.tradeoff.summarize_members / compare_to_reference)
+SEED_COLUMNS = [
+    "seeds", "angle_of_repose_mean", "angle_of_repose_ci95", "packing_fraction_mean",
+    "packing_fraction_ci95", "time_to_rest_mean", "time_to_rest_ci95",
+    "final_max_kinetic_energy_mean", "final_max_kinetic_energy_ci95", "removed_mean",
+    "removed_ci95", "wall_seconds_mean", "wall_seconds_ci95", "particle_steps_per_second_mean",
+    "particle_steps_per_second_ci95", "angle_difference", "angle_difference_ci95",
+    "angle_detectable_difference", "verdict",
+]
+COMPARTMENT_COLUMNS = ("angle", "left_angle", "right_angle", "packing_fraction")
+
+
+def csv_columns(rows: list) -> list:
+    """:data:`COLUMNS`, :data:`SEED_COLUMNS`, then ``<compartment>_<quantity>_mean/_ci95`` of
+    every compartment the members measured (e.g. ``left_angle_mean``, ``left_left_angle_ci95``
+    for the left flank of the compartment left of a baffle)."""
+    keys = []
+    for r in rows:
+        for m in r.get("_members", ()):
+            keys += [k for k in m.get("compartments", {}) if k not in keys]
+    extra = [f"{k}_{q}_{s}" for k in keys for q in COMPARTMENT_COLUMNS for s in ("mean", "ci95")]
+    return COLUMNS + SEED_COLUMNS + extra
 
 
 def short(reason: str, n: int = 170) -> str:
@@ -44,12 +66,13 @@ def fmt(x, spec=".3g", pct=False) -> str:
 
 
 def write_csv(rows: list, path: Path) -> None:
+    columns = csv_columns(rows)
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(COLUMNS)
+        w.writerow(columns)
         for r in rows:
             vals = []
-            for c in COLUMNS:
+            for c in columns:
                 v = r.get(c, "")
                 if isinstance(v, bool):
                     v = "true" if v else "false"
@@ -59,58 +82,6 @@ def write_csv(rows: list, path: Path) -> None:
                     v = int(v)
                 vals.append(v)
             w.writerow(vals)
-
-
-def plot(rows: list, path: Path) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    from matplotlib.figure import Figure
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-
-    fig = Figure(figsize=(7.5, 5.0))
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot(1, 1, 1)
-    floor = 1e-5
-    timed = any(not is_nan(r["wall_seconds"]) for r in rows)
-    rows = [dict(r, _cost=(r["wall_seconds"] if timed else 1.0 / r["dt"])) for r in rows]
-    ok = [r for r in rows if r["stable"] and not is_nan(r["_cost"])
-          and not is_nan(r["restitution_error"])]
-    top = max([max(r["restitution_error"], floor) for r in ok] + [1e-2]) * 3
-    markers = "osD^v<>p*h"
-    for k, red in enumerate(sorted({r["reduction"] for r in rows})):
-        sel = [r for r in ok if r["reduction"] == red]
-        ax.scatter([r["_cost"] for r in sel], [max(r["restitution_error"], floor) for r in sel],
-                   marker=markers[k % len(markers)], label=f"reduction {red:g}", zorder=3)
-        for r in sel:
-            ax.annotate(f"{r['dt_fraction']:.2g} t_R", (r["_cost"],
-                        max(r["restitution_error"], floor)), textcoords="offset points",
-                        xytext=(4, 4), fontsize=7)
-    stopped = [r for r in ok if not r["impacts_stable"]]
-    if stopped:
-        ax.scatter([r["_cost"] for r in stopped],
-                   [max(r["restitution_error"], floor) for r in stopped], s=120,
-                   facecolors="none", edgecolors="red", label="impacts stopped by monitor", zorder=4)
-    bad = [r for r in rows if not r["stable"] and not is_nan(r["_cost"])]
-    if bad:
-        ax.scatter([max(r["_cost"], 1e-3) for r in bad], [top] * len(bad), marker="x",
-                   color="red", label="unstable (stopped)", zorder=3)
-    good = [r for r in ok if r["impacts_stable"]]
-    if good:
-        pts = [(r["_cost"], max(r["restitution_error"], floor)) for r in good]
-        front = pareto_front(pts)
-        fx = [pts[i][0] for i in front]
-        fy = [pts[i][1] for i in front]
-        ax.step(fx, fy, where="post", color="k", lw=1, ls="--", label="Pareto front", zorder=2)
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel("cost: wall time of the scene run [s]" if timed
-                  else "cost: steps per simulated second (scene not run)")
-    ax.set_ylabel("restitution error (worst of pp / pw impacts)")
-    ax.set_title("pdem sweep: cost against error")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(str(path), dpi=120)
 
 
 def paper_paragraph(rows: list, scene_name: str, shortened: str, impact_speed: float) -> str:
@@ -159,8 +130,69 @@ def paper_paragraph(rows: list, scene_name: str, shortened: str, impact_speed: f
             f"{fmt(r['elastic_energy_error'], pct=True)}; scene run {stab}.")
 
 
+def _pm(mean, half, spec=".2f") -> str:
+    if is_nan(mean):
+        return "-"
+    return format(mean, spec) + ("" if is_nan(half) else " +- " + format(half, spec))
+
+
+def seed_section(rows: list, rest_threshold: float) -> list:
+    """The markdown lines of the seed statistics (none when no member ran)."""
+    run = [r for r in rows if r.get("_members")]
+    if not run:
+        return []
+    ref = stats_reference(rows)
+    comps = [k for k in run[0]["_members"][0].get("compartments", {})]
+    lines = ["## The pile over the seeds", "",
+             f"Each setting ran {run[0]['seeds']} member(s): member k is the scene with every "
+             "inlet's and generated block's seed + k. Numbers are mean +- the 95 % half-width "
+             "over the seeds (Student t, df = seeds - 1). Reference: "
+             + (f"reduction {ref['reduction']:g}, dt = {ref['dt']:.3g} s (the stiffest, finest "
+                "setting that measured an angle)" if ref is not None else "none (no angle measured)")
+             + ". The difference to it is Welch's interval (Welch-Satterthwaite df); "
+             "\"detectable\" is (t_0.975 + t_0.80) x its SE, the difference this many seeds "
+             "find with 80 % power.", "",
+             "| setting | seeds | angle [deg] | " + " | ".join(f"{k} angle (left / right flank)"
+                                                          for k in comps)
+             + " | packing fraction | time to rest [s] | final max KE [J] | removed | wall [s] | "
+             "particle-steps/s | angle - ref. [deg] | detectable [deg] | verdict |",
+             "|" + "---|" * (12 + len(comps))]
+    for r in run:
+        per = " | ".join(
+            f"{_pm(r.get(f'{k}_angle_mean'), r.get(f'{k}_angle_ci95'), '.1f')} "
+            f"({_pm(r.get(f'{k}_left_angle_mean'), r.get(f'{k}_left_angle_ci95'), '.1f')} / "
+            f"{_pm(r.get(f'{k}_right_angle_mean'), r.get(f'{k}_right_angle_ci95'), '.1f')})"
+            for k in comps)
+        lines.append(
+            f"| R {r['reduction']:g}, dt {r['dt']:.3g} s | {r['seeds']} | "
+            f"{_pm(r['angle_of_repose_mean'], r['angle_of_repose_ci95'])} | "
+            + (per + " | " if comps else "")
+            + f"{_pm(r['packing_fraction_mean'], r['packing_fraction_ci95'], '.4f')} | "
+            f"{_pm(r['time_to_rest_mean'], r['time_to_rest_ci95'], '.3g')} | "
+            f"{_pm(r['final_max_kinetic_energy_mean'], r['final_max_kinetic_energy_ci95'], '.2g')} | "
+            f"{_pm(r['removed_mean'], r['removed_ci95'], '.3g')} | "
+            f"{_pm(r['wall_seconds_mean'], r['wall_seconds_ci95'], '.3g')} | "
+            f"{_pm(r['particle_steps_per_second_mean'], r['particle_steps_per_second_ci95'], '.3g')} | "
+            f"{_pm(r['angle_difference'], r['angle_difference_ci95'])} | "
+            f"{fmt(r['angle_detectable_difference'], '.2f')} | {r['verdict']} |")
+    lines += ["",
+              "- angle: the mean of the two flank angles of the main compartment's pile (the "
+              "compartment with the most particles; pdem.analysis.settled.pile_angles) in the "
+              "last frame.",
+              "- packing fraction: solid volume of the main compartment's spheres over the volume "
+              "under its free surface across the box (pdem.analysis.settled.packing_fraction; it "
+              "counts the voids of the rough top layer).",
+              f"- time to rest: the first time from which the largest particle kinetic energy "
+              f"stays below {rest_threshold:g} J to the end (\"-\": not at rest by the end).",
+              "- wall time: the stepping loop of one member, summed over its restarts; "
+              "particle-steps/s: particles x steps over the diagnostics rows, over that time.",
+              ""]
+    return lines
+
+
 def write_markdown(rows: list, path: Path, *, scene, command: str, tol: dict, shortened: str,
-                   notes: list, impact_speed: float) -> str:
+                   notes: list, impact_speed: float,
+                   rest_threshold: float = math.nan) -> str:
     lines = [f"# pdem sweep: {scene.name}", "", f"Command: `{command}`", "",
              f"Scene: `{scene.source}` ({len(rows)} settings). Micro-benchmarks at "
              f"{impact_speed:g} m/s (scene.simulation.max_impact_speed)."]
@@ -198,7 +230,7 @@ def write_markdown(rows: list, path: Path, *, scene, command: str, tol: dict, sh
             f"{fmt(r['angle_of_repose'], '.1f')} | "
             f"{'refused' if r.get('refused') else fmt(r['stable'])} | "
             f"{'yes' if r['within_tolerance'] else 'no: ' + ', '.join(r['_failed'])} |")
-    lines += ["", "## What each coarser step costs", ""]
+    lines += [""] + seed_section(rows, rest_threshold) + ["## What each coarser step costs", ""]
     for red in sorted({r["reduction"] for r in rows}):
         sel = sorted((r for r in rows if r["reduction"] == red), key=lambda r: r["dt"])
         for a, b in zip(sel, sel[1:]):
