@@ -1,20 +1,30 @@
-"""``python -m pdem sweep`` (pdem.app.sweep, sweep_impacts, sweep_runs, sweep_report and
-pdem.analysis.tradeoff): option parsing, micro-benchmarks, outputs, MPI path."""
+"""``python -m pdem sweep`` (pdem.app.sweep, sweep_impacts, sweep_members, sweep_report,
+sweep_figures and pdem.analysis.tradeoff): option parsing, micro-benchmarks, outputs, MPI path,
+seed members (resumption after a kill, adoption of hand-started folders, statistics)."""
 from __future__ import annotations
 
 import csv
+import json
 import math
+import os
+import signal
+import time
+from pathlib import Path
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from pdem.analysis import tradeoff
 from pdem.app import sweep as sw
-from pdem.app import sweep_impacts, sweep_report, sweep_runs
+from pdem.app import sweep_impacts, sweep_members, sweep_report
 from pdem.engine import impacts
 from pdem.engine.simulation import Simulation
 from pdem.scene import load_scene, parse_scene
+from pdem.scene.writer import dump_toml
+
+SMALL_PILE = Path(__file__).parent / "scenes" / "small_pile.toml"
 
 SMALL_SCENE = """# eight alumina spheres dropped into a glass box
 [simulation]
@@ -201,12 +211,21 @@ def test_markdown_names_the_recommended_setting(tmp_path):
             "8.0 s, 12.5x the full model") in md
 
 
-def test_scene_text_with_reduction_round_trips():
-    text = sweep_runs.scene_text_with_reduction("sandpile", 7)
-    a, b = parse_scene(text, name="sandpile"), load_scene("sandpile")
+def test_member_scene_round_trips():
+    """Member 0 is the scene with the setting's reduction and step (and a checkpoint interval);
+    member k adds k to every inlet's and generated block's seed."""
+    b = load_scene("sandpile")
+    text = dump_toml(sweep_members.member_doc("sandpile", 7, b.simulation.dt, 0))
+    a = parse_scene(text, name="sandpile")
     assert a.contact.stiffness_reduction == 7.0
     assert a.materials == b.materials and a.walls == b.walls and a.particles == b.particles
     assert a.interactions == b.interactions and a.simulation == b.simulation
+    assert a.inlets == b.inlets
+    assert a.output.checkpoint_interval == sweep_members.CHECKPOINT_INTERVAL
+    c = parse_scene(dump_toml(sweep_members.member_doc("sandpile-full", 1, 1e-6, 3, 0.5)))
+    assert [i.seed for i in c.inlets] == [1 + 3] and c.simulation.duration == 0.5
+    d = parse_scene(dump_toml(sweep_members.member_doc(str(SMALL_PILE), 1000, 2e-5, 2)))
+    assert [p.seed for p in d.particles] == [1 + 2] and d.simulation.dt == 2e-5
 
 
 # ------------------------------------------------------------------------------------------
@@ -320,7 +339,8 @@ def test_sweep_command_outputs(tmp_path):
     assert "## Recommendation" in md and "## What each coarser step costs" in md
     assert "shortened with --duration" in md
     assert (tmp_path / "sw" / "runs").is_dir()
-    assert any((tmp_path / "sw" / "runs").glob("*/diagnostics.csv"))
+    assert any((tmp_path / "sw" / "runs").glob("*/seed0/diagnostics.csv"))
+    assert [r["seeds"] for r in rows] == ["1"] * 4 and rows[0]["verdict"] == "reference"
 
 
 def test_sweep_paper_paragraph(tmp_path):
@@ -349,7 +369,7 @@ def test_sweep_under_mpiexec(tmp_path):
     rows = read_csv(tmp_path / "sw" / "sweep.csv")
     assert len(rows) == 1 and rows[0]["stable"] == "true"
     assert int(rows[0]["scene_steps"]) > 0 and float(rows[0]["wall_seconds"]) > 0
-    run = next((tmp_path / "sw" / "runs").iterdir())
+    run = next((tmp_path / "sw" / "runs").iterdir()) / "seed0"
     assert (run / "scene.toml").is_file() and (run / "diagnostics.csv").is_file()
     assert "2 rank(s)" in (run / "run.log").read_text()
 
@@ -374,3 +394,144 @@ def test_sweep_records_refused_settings(tmp_path):
     md = (tmp_path / "sw" / "sweep.md").read_text()
     assert "pdem refuses the coarser step at start-up" in md
     assert "| refused |" in md and "no: refused at start-up" in md
+
+
+# ------------------------------------------------------------------------------------------
+# seeds: members, resumption, adoption, statistics (tests/scenes/small_pile.toml: 200 soft
+# spheres collapse into a pile; 20000 steps of 2.5e-5 s to rest at about 0.48 s)
+# ------------------------------------------------------------------------------------------
+
+PILE_DT = "2.5e-5s"
+
+
+def pile_sweep(out, *args, cwd, timeout=600):
+    return pdem("sweep", SMALL_PILE, "--reduction", "1000", "--dt-fraction", PILE_DT, *args,
+                "--out", out, cwd=cwd, timeout=timeout)
+
+
+def last_positions(folder):
+    from pdem.analysis.piles import frame_index, read_frame
+    h5 = folder / "particles.h5"
+    fr = read_frame(h5, frame_index(h5)[-1][0])
+    return fr["position"][np.argsort(fr["id"])]
+
+
+def test_resume_after_a_kill_continues_from_the_checkpoint(tmp_path):
+    """A sweep killed (SIGKILL, with its member) after the member's first checkpoint picks the
+    member up with --restart on the next call and ends exactly as an uninterrupted member."""
+    args = ("--duration", "0.3")
+    proc = subprocess.Popen([sys.executable, "-m", "pdem", "sweep", str(SMALL_PILE), "--reduction",
+                             "1000", "--dt-fraction", PILE_DT, *args, "--out", "killed"],
+                            cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    member = tmp_path / "killed" / "runs" / "r1000_dt2.5e-05" / "seed0"
+    deadline = time.time() + 300
+    while not (member / "checkpoint.h5").is_file() and time.time() < deadline:
+        assert proc.poll() is None, "the sweep ended before its member wrote a checkpoint"
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert not (member / "member.json").exists()
+    os.utime(member / "diagnostics.csv", (time.time() - 600, time.time() - 600))  # not busy
+    out = pile_sweep("killed", *args, cwd=tmp_path)
+    assert out.returncode == 0, (out.stdout, out.stderr)
+    assert "continuing from" in out.stdout
+    assert "restart from" in (member / "run.log").read_text()
+    ref = pile_sweep("whole", *args, cwd=tmp_path)
+    assert ref.returncode == 0, (ref.stdout, ref.stderr)
+    whole = tmp_path / "whole" / "runs" / "r1000_dt2.5e-05" / "seed0"
+    a = json.loads((member / "member.json").read_text())
+    b = json.loads((whole / "member.json").read_text())
+    assert np.array_equal(last_positions(member), last_positions(whole))
+    for key in ("steps", "angle_of_repose", "packing_fraction", "final_max_kinetic_energy",
+                "time_to_rest", "removed", "compartments"):
+        assert a[key] == b[key], key
+    # the resumed member's wall time adds its two segments; both are finite and positive
+    assert a["wall_seconds"] > 0 and b["wall_seconds"] > 0
+
+
+def test_adopts_a_hand_started_folder_and_refuses_a_foreign_one(tmp_path):
+    """A folder started by hand with `pdem run` whose scene.toml is another text of the same
+    member scene (comments, seed written by hand, checkpoint_interval added) is adopted (its
+    run continued, not restarted); a folder holding another scene stops the sweep, naming it."""
+    text = SMALL_PILE.read_text()
+    hand = text.replace("seed = 1\n", "seed = 2   # 1 + k, k = 1\n").replace(
+        "[output]\n", "[output]\ncheckpoint_interval = 0.1\n").replace(
+        "duration = 0.5", "duration = 0.12")
+    initial = tmp_path / "initial"
+    for k, scene_text in ((0, text.replace("[output]\n", "[output]\ncheckpoint_interval = 0.1\n")
+                           .replace("duration = 0.5", "duration = 0.12")), (1, hand)):
+        (initial / f"seed{k}").mkdir(parents=True)
+        (initial / f"seed{k}" / "scene.toml").write_text(scene_text)
+    run = pdem("run", initial / "seed1" / "scene.toml", "--out", initial / "seed1",
+               "--duration", "0.06", cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+    os.utime(initial / "seed1" / "diagnostics.csv", (time.time() - 600, time.time() - 600))
+    out = pile_sweep("sw", "--seeds", "2", "--duration", "0.12",
+                     "--adopt", f"r1000_dt2.5e-05={initial}", cwd=tmp_path)
+    assert out.returncode == 0, (out.stdout, out.stderr)
+    assert (initial / "seed1" / "scene.toml").read_text() == hand          # never rewritten
+    assert "restart from" in (initial / "seed1" / "run.log").read_text()
+    m = json.loads((initial / "seed1" / "member.json").read_text())
+    assert m["steps"] == 4800 and (initial / "seed0" / "member.json").is_file()
+    assert not (tmp_path / "sw" / "runs").exists()
+    # a second call reads both members back without running anything
+    again = pile_sweep("sw", "--seeds", "2", "--duration", "0.12",
+                       "--adopt", f"r1000_dt2.5e-05={initial}", cwd=tmp_path)
+    assert again.returncode == 0 and again.stdout.count("(done before)") == 2
+    # seed 2 of the inlet in seed0's folder: another scene
+    foreign = tmp_path / "foreign"
+    (foreign / "seed0").mkdir(parents=True)
+    (foreign / "seed0" / "scene.toml").write_text(hand)
+    bad = pile_sweep("sw2", "--duration", "0.12", "--adopt", f"r1000_dt2.5e-05={foreign}",
+                     cwd=tmp_path)
+    assert bad.returncode == 2, (bad.stdout, bad.stderr)
+    assert str(foreign / "seed0") in bad.stderr and "different scene" in bad.stderr
+    assert "[particles] differs" in bad.stderr
+    assert (foreign / "seed0" / "scene.toml").read_text() == hand
+    assert not (foreign / "seed0" / "diagnostics.csv").exists()
+
+
+def test_three_seed_sweep_of_a_small_pile(tmp_path):
+    """Two steps at reduction 1000, three seeds each, to the scene's end (rest): the statistics
+    in sweep.csv are those of the members' own numbers."""
+    from pdem.analysis import statistics as st
+    out = pdem("sweep", SMALL_PILE, "--reduction", "1000", "--dt-fraction", "1.5e-5s,2.5e-5s",
+               "--seeds", "3", "--out", "sw", cwd=tmp_path, timeout=900)
+    assert out.returncode == 0, (out.stdout, out.stderr)
+    rows = read_csv(tmp_path / "sw" / "sweep.csv")
+    assert [r["seeds"] for r in rows] == ["3", "3"]
+    ref, coarse = rows
+    assert float(ref["dt"]) == 1.5e-5 and ref["verdict"] == "reference"
+    for col in ("box_angle_mean", "box_angle_ci95", "box_left_angle_mean", "box_right_angle_ci95",
+                "box_packing_fraction_mean", "time_to_rest_ci95", "angle_detectable_difference"):
+        assert col in ref, col
+    members = {}
+    for r in rows:
+        folder = tmp_path / "sw" / "runs" / f"r1000_dt{float(r['dt']):.3g}"
+        ms = [json.loads((folder / f"seed{k}" / "member.json").read_text()) for k in range(3)]
+        seeds = [parse_scene((folder / f"seed{k}" / "scene.toml").read_text()).particles[0].seed
+                 for k in range(3)]
+        assert seeds == [1, 2, 3]
+        assert all((folder / f"seed{k}" / "pile-box.json").is_file() for k in range(3))
+        members[r["dt"]] = ms
+        for q in ("angle_of_repose", "packing_fraction", "time_to_rest", "wall_seconds"):
+            ci = st.mean_ci([m[q] for m in ms])
+            assert float(r[f"{q}_mean"]) == pytest.approx(ci.mean, rel=1e-12), q
+            assert float(r[f"{q}_ci95"]) == pytest.approx(4.302653 * ci.sd / math.sqrt(3),
+                                                          rel=1e-6), q
+        assert float(r["angle_of_repose"]) == float(r["angle_of_repose_mean"])
+        assert all(0.3 < m["packing_fraction"] < 0.7 for m in ms)
+        assert all(0.0 < m["time_to_rest"] < 0.5 for m in ms)        # at rest before the end
+        assert all(5.0 < m["angle_of_repose"] < 45.0 for m in ms)
+    assert len({m["angle_of_repose"] for m in members[ref["dt"]]}) == 3   # seeds do differ
+    d = st.welch([m["angle_of_repose"] for m in members[coarse["dt"]]],
+                 [m["angle_of_repose"] for m in members[ref["dt"]]])
+    assert float(coarse["angle_difference"]) == pytest.approx(d.diff, rel=1e-12)
+    assert float(coarse["angle_difference_ci95"]) == pytest.approx(d.half, rel=1e-9)
+    assert coarse["verdict"] == st.verdict(d.diff, d.half)
+    for name in ("sweep.png", "angle.png", "pareto.png", "kinetic_energy.png", "piles.png"):
+        assert (tmp_path / "sw" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+    md = (tmp_path / "sw" / "sweep.md").read_text()
+    assert "## The pile over the seeds" in md and "Student t, df = seeds - 1" in md
+    assert coarse["verdict"] in md
