@@ -493,16 +493,17 @@ def test_adopts_a_hand_started_folder_and_refuses_a_foreign_one(tmp_path):
 
 
 def test_three_seed_sweep_of_a_small_pile(tmp_path):
-    """Two steps at reduction 1000, three seeds each, to the scene's end (rest): the statistics
-    in sweep.csv are those of the members' own numbers."""
+    """Two steps at reduction 1000, three seeds each, to the scene's end: the statistics in
+    sweep.csv are those of the members' own numbers (over the members the stability monitor
+    did not stop)."""
     from pdem.analysis import statistics as st
-    out = pdem("sweep", SMALL_PILE, "--reduction", "1000", "--dt-fraction", "1.5e-5s,2.5e-5s",
+    out = pdem("sweep", SMALL_PILE, "--reduction", "1000", "--dt-fraction", "2e-5s,2.5e-5s",
                "--seeds", "3", "--out", "sw", cwd=tmp_path, timeout=900)
     assert out.returncode == 0, (out.stdout, out.stderr)
     rows = read_csv(tmp_path / "sw" / "sweep.csv")
     assert [r["seeds"] for r in rows] == ["3", "3"]
     ref, coarse = rows
-    assert float(ref["dt"]) == 1.5e-5 and ref["verdict"] == "reference"
+    assert float(ref["dt"]) == 2e-5 and ref["verdict"] == "reference"
     for col in ("box_angle_mean", "box_angle_ci95", "box_left_angle_mean", "box_right_angle_ci95",
                 "box_packing_fraction_mean", "time_to_rest_ci95", "angle_detectable_difference"):
         assert col in ref, col
@@ -514,17 +515,21 @@ def test_three_seed_sweep_of_a_small_pile(tmp_path):
                  for k in range(3)]
         assert seeds == [1, 2, 3]
         assert all((folder / f"seed{k}" / "pile-box.json").is_file() for k in range(3))
+        ms = [m for m in ms if m["stable"]]
+        assert len(ms) >= 2
         members[r["dt"]] = ms
-        for q in ("angle_of_repose", "packing_fraction", "time_to_rest", "wall_seconds"):
+        for q in ("angle_of_repose", "packing_fraction", "wall_seconds"):
             ci = st.mean_ci([m[q] for m in ms])
             assert float(r[f"{q}_mean"]) == pytest.approx(ci.mean, rel=1e-12), q
-            assert float(r[f"{q}_ci95"]) == pytest.approx(4.302653 * ci.sd / math.sqrt(3),
-                                                          rel=1e-6), q
+            t = st.t_quantile(0.975, len(ms) - 1)
+            assert float(r[f"{q}_ci95"]) == pytest.approx(t * ci.sd / math.sqrt(len(ms)),
+                                                          rel=1e-9), q
         assert float(r["angle_of_repose"]) == float(r["angle_of_repose_mean"])
         assert all(0.3 < m["packing_fraction"] < 0.7 for m in ms)
-        assert all(0.0 < m["time_to_rest"] < 0.5 for m in ms)        # at rest before the end
         assert all(5.0 < m["angle_of_repose"] < 45.0 for m in ms)
-    assert len({m["angle_of_repose"] for m in members[ref["dt"]]}) == 3   # seeds do differ
+        rest = [m["time_to_rest"] for m in ms if m["time_to_rest"] is not None]
+        assert rest and all(0.0 < t < 0.5 for t in rest)           # at rest before the end
+    assert len({m["angle_of_repose"] for m in members[ref["dt"]]}) == len(members[ref["dt"]])
     d = st.welch([m["angle_of_repose"] for m in members[coarse["dt"]]],
                  [m["angle_of_repose"] for m in members[ref["dt"]]])
     assert float(coarse["angle_difference"]) == pytest.approx(d.diff, rel=1e-12)

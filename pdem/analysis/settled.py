@@ -13,6 +13,9 @@ import math
 
 import numpy as np
 
+from pdem.analysis.pile import free_surface
+from pdem.analysis.piles import pile_geometry
+
 __all__ = ["pile_angles", "time_to_rest", "packing_fraction"]
 
 
@@ -91,8 +94,6 @@ def packing_fraction(positions, radii, scene, bounds) -> float:
     voids of the rough top layer, so phi lies below the interior packing fraction by roughly a
     radius over the pile's height; a simple cubic lattice filling the compartment gives pi / 6.
     NaN when the compartment holds no sphere."""
-    from pdem.analysis.pile import free_surface
-    from pdem.analysis.piles import pile_geometry
     geo = pile_geometry(scene)
     long_, up = geo["long_axis"], geo["up_axis"]
     across = 3 - long_ - up

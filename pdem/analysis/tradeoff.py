@@ -3,13 +3,18 @@
 :func:`check_tolerance` judges one row against the limits, :func:`finalize` adds the columns
 relative to the reference settings (tangential restitution and angle against the finest,
 speed-up against the full model), :func:`pareto_front` and :func:`recommend` pick the settings
-worth using. No input or output here: the rows come from ``pdem.app.sweep`` and go to its report.
+worth using. For seed ensembles, :func:`summarize_members` gives every setting the mean and 95 %
+half-width over its seeds and :func:`compare_to_reference` the Welch difference of its angle to
+the reference setting's, with a verdict (:mod:`pdem.analysis.statistics`). No input or output
+here: the rows come from ``pdem.app.sweep`` and go to its report.
 """
 from __future__ import annotations
 
 import math
 
 import numpy as np
+
+from pdem.analysis.statistics import detectable_difference, mean_ci, verdict, welch
 
 __all__ = ["PAPER_FULL_DT", "PAPER_REDUCED_DT", "PAPER_REDUCTION", "is_nan", "check_tolerance",
            "pareto_front", "finalize", "recommend", "reference_full", "SEED_QUANTITIES",
@@ -139,7 +144,6 @@ def summarize_members(members: list, level: float = 0.95) -> dict:
     """Per quantity of :func:`member_values`: ``<q>_mean`` and ``<q>_ci95`` (the Student-t
     half-width over the seeds, df = n - 1: :func:`pdem.analysis.statistics.mean_ci`), plus
     ``seeds`` (members run) and ``_values`` (the values, for :func:`compare_to_reference`)."""
-    from pdem.analysis.statistics import mean_ci
     values = member_values(members)
     out = {"seeds": len(members), "_values": values}
     for q, xs in values.items():
@@ -160,7 +164,6 @@ def compare_to_reference(rows: list, level: float = 0.95) -> None:
     """Adds ``angle_difference`` (mean angle minus the reference's, deg), its Welch half-width
     ``angle_difference_ci95``, ``angle_detectable_difference`` (80 % power at 5 %:
     :func:`pdem.analysis.statistics.detectable_difference`) and ``verdict`` to every row."""
-    from pdem.analysis.statistics import detectable_difference, verdict, welch
     ref = stats_reference(rows)
     for r in rows:
         r["angle_difference"] = r["angle_difference_ci95"] = math.nan

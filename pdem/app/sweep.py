@@ -339,7 +339,7 @@ def main(args, out, comm_factory) -> int:
         + ["--tolerance", args.tolerance, "--out", str(out_dir)])
     write_csv(rows, out_dir / "sweep.csv")
     written = [out_dir / "sweep.csv"]
-    pictures = [("sweep.png", lambda p: plot(rows, p) is None), ("angle.png", lambda p: plot_angle(rows, p)),
+    pictures = [("sweep.png", lambda p: plot(rows, p)), ("angle.png", lambda p: plot_angle(rows, p)),
                 ("pareto.png", lambda p: plot_pareto(rows, p)),
                 ("kinetic_energy.png", lambda p: plot_kinetic_energy(rows, p)),
                 ("piles.png", lambda p: plot_piles(rows, scene, p))]

@@ -67,7 +67,7 @@ def _run(rows):
     return [r for r in rows if r.get("_members")]
 
 
-def plot(rows: list, path: Path) -> None:
+def plot(rows: list, path: Path) -> bool:
     """``sweep.png``: scene wall time (or steps per simulated second) against the restitution
     error, one marker per reduction, the Pareto front dashed."""
     fig = _figure(7.5, 5.0)
@@ -115,6 +115,7 @@ def plot(rows: list, path: Path) -> None:
     legible_log_axis(ax.yaxis)
     fig.tight_layout()
     fig.savefig(str(path), dpi=120)
+    return True
 
 
 def plot_angle(rows: list, path: Path) -> bool:

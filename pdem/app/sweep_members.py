@@ -215,7 +215,7 @@ def run_member(doc: dict, folder: Path, *, ranks: int = 1, log=print,
         cmd += ["--restart", str(folder / "checkpoint.h5")]
     if ranks > 1:
         cmd = [mpiexec_path(), "-n", str(ranks)] + cmd
-    log(f"    {' '.join(cmd[-6:]) if not resumed else 'continuing from ' + str(folder / 'checkpoint.h5')}")
+    log(f"    {'continuing from ' + str(folder / 'checkpoint.h5') if resumed else 'running ' + str(folder)}")
     with open(folder / "run.log", "a", encoding="utf-8") as fh:
         fh.write(f"$ {' '.join(cmd)}\n")
         fh.flush()
