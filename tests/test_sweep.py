@@ -340,7 +340,8 @@ def test_sweep_command_outputs(tmp_path):
     assert "shortened with --duration" in md
     assert (tmp_path / "sw" / "runs").is_dir()
     assert any((tmp_path / "sw" / "runs").glob("*/seed0/diagnostics.csv"))
-    assert [r["seeds"] for r in rows] == ["1"] * 4 and rows[0]["verdict"] == "reference"
+    assert [r["seeds"] for r in rows] == ["1"] * 4
+    assert [r["verdict"] for r in rows] == ["not measured"] * 4      # free fall: no pile
 
 
 def test_sweep_paper_paragraph(tmp_path):
