@@ -22,7 +22,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import shutil
 import subprocess
 import sys
 import time
@@ -32,12 +31,13 @@ import numpy as np
 
 from pdem.analysis.piles import frame_index, measure_piles, pile_geometry, read_frame
 from pdem.analysis.settled import packing_fraction, pile_angles, time_to_rest
+from pdem.app.launch import mpiexec_path
 from pdem.io import read_diagnostics
 from pdem.scene import SceneError, embedded_scene_text, load_scene
 from pdem.scene.writer import dump_toml
 
 __all__ = ["CHECKPOINT_INTERVAL", "REST_KINETIC_ENERGY", "MemberError", "member_doc",
-           "same_scene", "run_member", "member_numbers", "wall_seconds", "mpiexec_path"]
+           "same_scene", "run_member", "member_numbers", "wall_seconds"]
 
 CHECKPOINT_INTERVAL = 0.1      # s of simulated time between a member's checkpoints (default)
 REST_KINETIC_ENERGY = 1e-6     # J: the pile is at rest once the largest particle KE stays below
@@ -90,12 +90,8 @@ def _difference(a, b) -> str:
     return "no difference"
 
 
-def mpiexec_path() -> str:
-    """The ``mpiexec`` next to the Python interpreter (the venv's, matching its MPI), else on PATH."""
-    cand = Path(sys.executable).parent / "mpiexec"
-    if cand.exists():
-        return str(cand)
-    found = shutil.which("mpiexec")
+def _mpiexec() -> str:
+    found = mpiexec_path()
     if not found:
         raise MemberError("--ranks > 1 needs mpiexec next to the Python interpreter or on PATH")
     return found
@@ -214,7 +210,7 @@ def run_member(doc: dict, folder: Path, *, ranks: int = 1, log=print,
     if resumed:
         cmd += ["--restart", str(folder / "checkpoint.h5")]
     if ranks > 1:
-        cmd = [mpiexec_path(), "-n", str(ranks)] + cmd
+        cmd = [_mpiexec(), "-n", str(ranks)] + cmd
     log(f"    {'continuing from ' + str(folder / 'checkpoint.h5') if resumed else 'running ' + str(folder)}")
     with open(folder / "run.log", "a", encoding="utf-8") as fh:
         fh.write(f"$ {' '.join(cmd)}\n")
