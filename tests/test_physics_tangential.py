@@ -306,6 +306,26 @@ def test_kernel_rotates_spring_into_new_tangent_plane():
     assert np.dot(F, n) == pytest.approx(max(kn * delta, 0.0), rel=1e-12)
 
 
+def test_kernel_survives_a_vanishing_spring_while_loading():
+    """A sphere at rest on a wall keeps a spring of ~1e-155 m (its micro-velocities times dt):
+    |xi_projected|^2 delta underflows to 0 in the loading rescale, which once gave 0 / 0 = NaN
+    and stopped a settled pile (200 spheres, 0.46 s) with non-finite positions. The spring is
+    carried over as projected, plus v_t dt (its length is below 1e-154 m, nothing to restore)."""
+    mu, Rs, M, delta, dt = 0.5, 1.5e-3, 1e-4, 1e-8, 1.5e-5
+    prm = _params(mu)
+    n = np.array([0.0, 0.0, 1.0])
+    xi0 = np.array([1e-158, -3e-159, 0.0])
+    hist = xi0[None, :].copy()
+    v = (-1.6e-160, -5.8e-160, -6.6e-15)        # loading: the overlap still grows
+    f = contact_force(n[0], n[1], n[2], delta, v[0], v[1], v[2], Rs, M, prm[None, None, :], 0, 0,
+                      NORMAL_HERTZ, TANGENTIAL_MINDLIN, dt, hist, 0)
+    assert np.all(np.isfinite(f)) and np.all(np.isfinite(hist))
+    assert np.allclose(hist[0], xi0 + np.array([v[0], v[1], 0.0]) * dt, rtol=1e-12, atol=0)
+    kn = 4.0 / 3.0 * prm[P_E_EFF] * math.sqrt(Rs * delta)
+    assert f[2] == pytest.approx(kn * delta - 2.0 * prm[P_ZETA_N] * math.sqrt(kn * M) * v[2],
+                                 rel=1e-12)
+
+
 # ------------------------------------------------------------------------------------------
 # oblique impacts across the whole angle range against Mindlin-Deresiewicz theory
 # ------------------------------------------------------------------------------------------

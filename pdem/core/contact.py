@@ -222,6 +222,13 @@ def contact_law(nx, ny, nz, overlap, vx, vy, vz, R_eff, M_eff, E_eff, G_eff, zet
     if vn < 0.0:
         num *= max(overlap + vn * dt, 0.0)
         den *= overlap
+    # den = |xi_projected|^2 delta underflows to 0 for a spring below ~1e-154 m (a resting
+    # sphere's micro-velocities times dt), and 0 / 0 would poison the run with NaN; such a
+    # spring has no length worth restoring (selects on the operands, not on the root, keep the
+    # block loops vectorised)
+    restore = den > 0.0
+    num = num if restore else 1.0
+    den = den if restore else 1.0
     scale = math.sqrt(num / den)
     sx = px * scale + tvx * dt
     sy = py * scale + tvy * dt
