@@ -3,7 +3,7 @@
 
 What it measures
 ----------------
-Particle-steps per second (N x steps / wall seconds) of ``pdem.engine.simulation.run_simulation`` (the
+Particle-steps per second (N x steps / wall seconds) of ``pdem.engine.driver.run_simulation`` (the
 driver the CLI uses, without file output: diagnostics and the energy check every
 ``output.diagnostics_every`` = 100 steps, as in a normal run) on a SETTLED bed:
 
@@ -266,7 +266,8 @@ def worker_settle(args) -> int:
     import numpy as np
     from decomposition import world_comm
     from pdem.scene import parse_scene
-    from pdem.engine.simulation import InstabilityError, Simulation
+    from pdem.engine.monitor import InstabilityError
+    from pdem.engine.simulation import Simulation
 
     comm = world_comm()
     root = comm.rank == 0
@@ -322,7 +323,8 @@ def worker_settle(args) -> int:
 def worker_time(args) -> int:
     import numpy as np
     from decomposition import world_comm
-    from pdem.engine.simulation import InstabilityError, run_simulation
+    from pdem.engine.driver import run_simulation
+    from pdem.engine.monitor import InstabilityError
 
     comm = world_comm()
     root = comm.rank == 0
@@ -381,7 +383,8 @@ def worker_probe(args) -> int:
     """Stability probe: run the settled bed for --probe seconds of simulated time; record the
     largest particle kinetic energy every 0.005 s (energy monitor and overlap check active)."""
     from decomposition import world_comm
-    from pdem.engine.simulation import InstabilityError, run_simulation
+    from pdem.engine.driver import run_simulation
+    from pdem.engine.monitor import InstabilityError
 
     comm = world_comm()
     sim = settled_simulation(args.size, args.dt, comm, layout=args.layout)
@@ -1125,7 +1128,8 @@ sys.path.insert(0, {scripts!r})
 from bench import scene_text
 from decomposition import world_comm
 from pdem.scene import parse_scene
-from pdem.engine.simulation import Simulation, run_simulation
+from pdem.engine.driver import run_simulation
+from pdem.engine.simulation import Simulation
 scene = parse_scene(scene_text(200, 5e-6, 0.04, 0.03))
 sim = Simulation(scene, world_comm(), dt=5e-6)
 run_simulation(sim, 2, None, log=lambda *a, **k: None, write_frames=False)

@@ -28,7 +28,9 @@ from pdem.engine import impacts
 from pdem.core.damping import damping_ratio_for_restitution, restitution_of_damping
 from pdem.engine.startcheck import TimeStepError
 from pdem.scene import SceneError, embedded_scene_text, load_scene, parse_scene
-from pdem.engine.simulation import InstabilityError, Simulation, run_simulation
+from pdem.engine.driver import run_simulation
+from pdem.engine.monitor import InstabilityError
+from pdem.engine.simulation import Simulation
 
 GARBAGE_RESTITUTION = 0.20      # relative restitution error that counts as garbage
 CHECK_LIMIT = 0.10              # [stability] max_restitution_error, default

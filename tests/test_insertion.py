@@ -10,7 +10,8 @@ import pytest
 
 from pdem.engine.insertion import default_interval, region_capacity
 from pdem.scene import SceneError, load_scene, parse_scene
-from pdem.engine.simulation import Simulation, checkpoint_state
+from pdem.engine.simulation import Simulation
+from pdem.engine.state import checkpoint_state
 from pdem.core.timestep import choose_time_step, compute_limits, particle_kinds
 
 HERE = Path(__file__).parent

@@ -20,7 +20,9 @@ import numpy as np
 import pytest
 
 from pdem.scene import SceneError, parse_scene
-from pdem.engine.simulation import InstabilityError, Simulation, run_simulation
+from pdem.engine.driver import run_simulation
+from pdem.engine.monitor import InstabilityError
+from pdem.engine.simulation import Simulation
 
 R = 0.003          # m, sphere radius of every scene here
 G = 9.81           # m/s^2
@@ -148,7 +150,7 @@ def test_well_resolved_dissipative_run_is_not_stopped():
     k = np.log(abs(vx) / 3.0) / np.log(0.98)
     assert k > 1.5
     assert abs(k - round(k)) < 0.05, k          # restitution within 0.1 % per impact
-    assert sim.energy_growth_max < 1e-9
+    assert sim.monitor.energy_growth_max < 1e-9
 
 
 def test_monitor_budget_counts_inserted_energy_and_lowest_level():
@@ -162,7 +164,7 @@ def test_monitor_budget_counts_inserted_energy_and_lowest_level():
     assert sim.lowest_level(R) == pytest.approx(R, abs=1e-15)
     sim.diagnostics()
     sim.check_energy()
-    e0, budget = sim._energy_reference
+    e0, budget = sim.monitor.energy_reference
     assert budget == pytest.approx(MASS * G * (0.05 - R), rel=1e-12)
 
 
@@ -183,8 +185,8 @@ def test_inserted_particles_raise_the_budget_by_their_releasable_energy():
     z = sim.local["position"][:n, 2]
     m = sim.local["mass"][:n]
     expected = float(np.sum(0.5 * m * np.einsum("ij,ij->i", v, v) + m * G * (z - R)))
-    assert sim._energy_reference[1] == pytest.approx(expected, rel=1e-9)
-    assert abs(sim.energy_growth_max) < 1e-10
+    assert sim.monitor.energy_reference[1] == pytest.approx(expected, rel=1e-9)
+    assert abs(sim.monitor.energy_growth_max) < 1e-10
 
 
 # ------------------------------------------------------------------------------------------

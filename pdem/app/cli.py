@@ -181,8 +181,9 @@ def _cmd_run(args, out, comm) -> int:
 
     from pdem.io import CheckpointError, plot_kinetic_energy
     from pdem.scene import load_scene
-    from pdem.engine.simulation import (Simulation, load_checkpoint_collective, restore_insertion,
-                             run_simulation)
+    from pdem.engine.driver import run_simulation
+    from pdem.engine.simulation import Simulation
+    from pdem.engine.state import load_checkpoint_collective, restore_insertion
 
     def read_input():
         _positive("dt", args.dt)
@@ -336,7 +337,7 @@ def _report_pile(scene, out_dir: Path, say) -> None:
 def main(argv=None) -> int:
     """Entry point; returns the exit status (also used by ``python -m pdem``)."""
     from pdem.scene import SceneError
-    from pdem.engine.simulation import InstabilityError
+    from pdem.engine.monitor import InstabilityError
 
     parser = _build_parser()
     args = parser.parse_args(argv)

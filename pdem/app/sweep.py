@@ -369,7 +369,9 @@ def _not_run(note: str) -> dict:
 def run_scene_inprocess(scene, reduction: float, dt: float, n_steps: int, out_dir: Path,
                         log=None) -> dict:
     from pdem.engine.startcheck import TimeStepError
-    from pdem.engine.simulation import InstabilityError, Simulation, run_simulation
+    from pdem.engine.driver import run_simulation
+    from pdem.engine.monitor import InstabilityError
+    from pdem.engine.simulation import Simulation
     scaled = scaled_scene(scene, reduction, dt)
     try:
         sim = Simulation(scaled, dt=float(dt))

@@ -15,8 +15,6 @@ its spring from an owned end's table. The same tables travel with a particle tha
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numba import njit
 

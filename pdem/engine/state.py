@@ -1,0 +1,242 @@
+"""The state of a simulation by particle id, independent of the rank count: frames and the full
+state gathered to rank 0, the checkpoint written from it, and the helpers that install a
+checkpoint's state into a new :class:`pdem.engine.simulation.Simulation` (springs, bookkeeping,
+insertion progress). Every function taking ``sim`` is collective unless it says otherwise."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from pdem.io.checkpoint import Checkpoint
+
+
+def restart_arrays(restart: dict) -> dict:
+    """The per-particle arrays of a checkpoint state under the Simulation's row names."""
+    return {"position": restart["position"], "velocity": restart["v"],
+            "angular_velocity": restart["omega"], "radius": restart["radius"],
+            "material": restart["type"].astype(np.int32),
+            "gid": restart["id"].astype(np.int64), "mass": restart["mass"],
+            "force": restart["f"], "torque": restart["torque"]}
+
+
+def restore_springs(sim, owned: dict, restart: dict, mine: np.ndarray) -> None:
+    """Fill the per-particle spring tables of the owned rows from a global state."""
+    n = len(mine)
+    gid = owned["gid"]
+    row_of = np.full(int(restart["id"].max()) + 1 if len(restart["id"]) else 1, -1, np.int64)
+    row_of[gid] = np.arange(n)
+    keys = np.asarray(restart["pair_ids"], np.int64).reshape(-1, 2)
+    H = sim.model.history_width
+    springs = np.asarray(restart["pair_springs"], float).reshape(-1, H)
+    rows, partners, values = [], [], []
+    for end, other in ((0, 1), (1, 0)):
+        r = row_of[keys[:, end]]
+        sel = r >= 0
+        rows.append(r[sel])
+        partners.append(keys[sel, other])
+        values.append(springs[sel])
+    rows = np.concatenate(rows)
+    partners = np.concatenate(partners)
+    values = np.concatenate(values)
+    counts = np.bincount(rows, minlength=n) if len(rows) else np.zeros(n, np.int64)
+    K = int(sim.comm.allreduce(int(max(counts.max() if n else 0, 1)), "max"))
+    table_partner = np.full((n, K), -1, np.int64)
+    table_spring = np.zeros((n, K, H))
+    order = np.argsort(rows, kind="stable")
+    rows, partners, values = rows[order], partners[order], values[order]
+    starts = np.searchsorted(rows, np.arange(n))
+    slot = np.arange(len(rows)) - starts[rows] if len(rows) else np.zeros(0, np.int64)
+    table_partner[rows, slot] = partners
+    table_spring[rows, slot] = values
+    owned["contact_partner"] = table_partner
+    owned["contact_spring"] = table_spring
+    if sim.walls.count:
+        owned["wall_spring"] = np.ascontiguousarray(
+            np.asarray(restart["wall_springs"], float).reshape(-1, sim.walls.count, H)[mine])
+
+
+def restart_metadata(sim) -> dict:
+    """Bookkeeping a checkpoint needs besides the particle state (collective)."""
+    mine = (list(sim.removed_ids), list(sim.removed_energies))
+    pieces = sim.comm.gather(mine, root=0) if sim.comm.size > 1 else [mine]
+    ids = np.array([i for p in (pieces or []) for i in p[0]], np.int64)
+    energies = np.array([e for p in (pieces or []) for e in p[1]], float)
+    by_id = np.argsort(ids, kind="stable")
+    removed_energy = sim.comm.allreduce(float(sim.removed_energy), "sum")
+    ratio = sim.comm.allreduce(float(sim.last_overlap_ratio), "max")
+    contacts = sim.comm.allreduce(int(sim.last_contacts), "sum")
+    wall_contacts = sim.comm.allreduce(int(sim.last_wall_contacts), "sum")
+    removed = sim.comm.allreduce(int(sim.removed), "sum")
+    reference = sim.monitor.energy_reference
+    return {
+        "step": sim.step, "time": sim.time, "dt": sim.dt,
+        "n_total_initial": sim.n_total_initial, "removed": removed,
+        "removed_ids": ids[by_id], "removed_energies": energies[by_id],
+        "removed_energy": removed_energy, "rebuilds": sim.rebuilds,
+        "skin": sim.skin, "ghost_width": sim.ghost_width,
+        "slab_cuts": np.asarray(sim.decomp.layout.cuts, float),
+        "last_overlap_ratio": ratio, "last_contacts": contacts,
+        "last_wall_contacts": wall_contacts,
+        "energy_reference": np.array(reference if reference else [], float),
+    }
+
+
+def gather_frame(sim, dynamics: bool = False) -> dict | None:
+    """Every particle once (no ghosts), sorted by id, on rank 0 (None elsewhere).
+
+    ``dynamics``: also the force ``f`` and ``torque`` of the last step (for checkpoints)."""
+    n = sim.n_owned
+    loc = sim.local
+    part = {
+        "position": loc["position"][:n], "id": loc["gid"][:n],
+        "type": loc["material"][:n].astype(np.int32), "radius": loc["radius"][:n],
+        "mass": loc["mass"][:n], "v": loc["velocity"][:n],
+        "omega": loc["angular_velocity"][:n] if sim.rotation else np.zeros((n, 3)),
+    }
+    if dynamics:
+        part["position_at_build"] = sim.pos_at_build
+        part["f"] = sim.owned_only["force"]
+        part["torque"] = sim.owned_only["torque"] if sim.rotation else np.zeros((n, 3))
+    if sim.comm.size == 1:
+        order = np.argsort(part["id"], kind="stable")
+        return {k: np.ascontiguousarray(v[order]) for k, v in part.items()}
+    pieces = sim.comm.gather(part, root=0)
+    if pieces is None:
+        return None
+    merged = {k: np.concatenate([p[k] for p in pieces]) for k in part}
+    order = np.argsort(merged["id"], kind="stable")
+    return {k: np.ascontiguousarray(v[order]) for k, v in merged.items()}
+
+
+def global_state(sim) -> dict | None:
+    """Full per-particle state by id on rank 0 (for tests and checkpoints): the frame fields
+    plus the contact springs as (id_lo, id_hi, spring) rows sorted by key."""
+    frame = gather_frame(sim, dynamics=True)
+    pairs = None
+    if sim.with_history:
+        n = sim.n_owned
+        gid = sim.local["gid"]
+        nz = np.any(sim.pair_hist != 0.0, axis=1) & (sim.pair_lo < n)
+        keys = np.stack([gid[sim.pair_lo[nz]], gid[sim.pair_hi[nz]]], axis=1)
+        springs = sim.pair_hist[nz]
+        wall = sim.owned_only["wall_spring"]
+        wall_rows = np.repeat(gid[:n], sim.walls.count) if sim.walls.count else np.zeros(0, np.int64)
+        H = sim.model.history_width
+        piece = (keys, springs, wall_rows, wall.reshape(-1, H))
+        pieces = sim.comm.gather(piece, root=0) if sim.comm.size > 1 else [piece]
+        if pieces is not None:
+            keys = np.concatenate([p[0] for p in pieces]) if pieces else np.zeros((0, 2), np.int64)
+            springs = np.concatenate([p[1] for p in pieces])
+            order = np.lexsort((keys[:, 1], keys[:, 0])) if len(keys) else np.zeros(0, int)
+            wr = np.concatenate([p[2] for p in pieces])
+            wv = np.concatenate([p[3] for p in pieces])
+            nw = max(sim.walls.count, 1)
+            worder = np.argsort(wr, kind="stable")
+            pairs = {"pair_ids": keys[order], "pair_springs": springs[order],
+                     "wall_springs": wv[worder].reshape(-1, nw, H) if sim.walls.count else wv}
+    if frame is None:
+        return None
+    if pairs:
+        frame.update(pairs)
+    return frame
+
+
+def frame_fields(sim, extra: tuple = ()) -> dict | None:
+    """One particle frame on rank 0 (None elsewhere; collective): position, id, type, radius,
+    mass, v, omega, plus ``f`` [N] and/or ``rank`` (int32, the owning rank) if in ``extra``."""
+    data = gather_frame(sim, dynamics="f" in extra)
+    if data is not None:
+        data.pop("torque", None)
+        data.pop("position_at_build", None)  # restart bookkeeping, not a frame field
+    if "rank" in extra:
+        gid = sim.local["gid"][:sim.n_owned]
+        pieces = sim.comm.gather(gid.copy(), root=0) if sim.comm.size > 1 else [gid]
+        if data is not None:
+            ids = np.concatenate(pieces)
+            owner = np.concatenate([np.full(len(p), r, np.int32) for r, p in enumerate(pieces)])
+            order = np.argsort(ids, kind="stable")
+            data["rank"] = np.ascontiguousarray(owner[order])
+    return data
+
+
+def checkpoint_state(sim) -> dict | None:
+    """``global_state()`` merged with ``restart_metadata()`` on rank 0 (None elsewhere;
+    collective): exactly what ``Simulation(restart=...)`` takes."""
+    state = global_state(sim)
+    meta = restart_metadata(sim)
+    if state is None:
+        return None
+    inserter = sim.inserter
+    extra = {"insertion_state": inserter.state_json()} if inserter is not None else {}
+    return {**state, **meta, **extra}
+
+
+def write_checkpoint_collective(sim, path: Path, scene_text: str) -> Path:
+    """Gather the state to rank 0 and write ``path`` atomically there (collective);
+    ``scene_text``: the TOML text of the scene, stored with it."""
+    from pdem import __version__
+    from pdem.io.checkpoint import resolved_scene, write_checkpoint
+    state = checkpoint_state(sim)
+    ok, err = True, ""
+    if state is not None:
+        try:
+            write_checkpoint(path, state, scene_toml=scene_text,
+                             scene_resolved=resolved_scene(sim.scene), scene_name=sim.scene.name,
+                             scene_source=str(sim.scene.source), pdem_version=__version__,
+                             ranks=sim.comm.size)
+        except Exception as exc:  # noqa: BLE001 - reported on every rank below
+            ok, err = False, f"{type(exc).__name__}: {exc}"
+    if sim.comm.size > 1:
+        ok, err = sim.comm.bcast((ok, err), root=0)
+    if not ok:
+        raise RuntimeError(f"writing checkpoint {path} failed: {err}")
+    return Path(path)
+
+
+def restore_insertion(sim, state: dict) -> None:
+    """Give ``sim``'s inserter the progress and random-generator state of a checkpoint (every
+    rank; the state is the same everywhere). Raises :class:`pdem.io.CheckpointError` when the
+    scene has inlets but the checkpoint holds no insertion state."""
+    from pdem.io.checkpoint import CheckpointError
+    inserter = sim.inserter
+    saved = state.get("insertion_state")
+    if inserter is None:
+        return
+    if saved is None:
+        raise CheckpointError("the scene has inlets but the checkpoint holds no insertion state")
+    try:
+        inserter.restore(saved)
+    except (ValueError, KeyError) as exc:
+        raise CheckpointError(f"insertion state: {exc}") from None
+
+
+def load_checkpoint_collective(path: Path, scene, comm) -> "Checkpoint":
+    """Read and verify checkpoint ``path`` on rank 0, check it belongs to ``scene``, and hand it
+    to every rank (collective). Raises :class:`pdem.io.CheckpointError` on every rank."""
+    from pdem.io.checkpoint import (CheckpointError, physics_digest, read_checkpoint,
+                                    resolved_scene, scene_differences)
+    result = None
+    if comm.rank == 0:
+        try:
+            ck = read_checkpoint(path)
+            mine = resolved_scene(scene)
+            if ck.physics_sha256 != physics_digest(mine):
+                diffs = "; ".join(scene_differences(ck.scene_resolved, mine))
+                raise CheckpointError(
+                    f"{path}: checkpoint belongs to another scene: it was written for scene "
+                    f"{ck.scene_name!r} ({ck.scene_source}, physics hash "
+                    f"{ck.physics_sha256[:12]}), but the scene given is {scene.name!r} "
+                    f"({scene.source}, physics hash {physics_digest(mine)[:12]}); they differ in "
+                    f"{diffs or 'their physics settings'}; restart with the scene the checkpoint "
+                    "was written for (its text is stored in the checkpoint, /scene/toml)")
+            result = ("ok", ck)
+        except CheckpointError as exc:
+            result = ("error", str(exc))
+    if comm.size > 1:
+        result = comm.bcast(result, root=0)
+    if result[0] == "error":
+        raise CheckpointError(result[1])
+    return result[1]
