@@ -63,8 +63,8 @@ def main() -> int:
 
     def call(fn):
         return fn(sim.pair_lo, sim.pair_hi, loc["position"], loc["velocity"], sim._omega,
-                  loc["radius"], loc["mass"], loc["material"], sim.params, sim.model.normal_id,
-                  sim.model.tangential_id, sim.model.rolling_id, sim.dt, sim.pair_hist,
+                  loc["radius"], loc["mass"], loc["material"], sim.params, sim.contact.normal_id,
+                  sim.contact.tangential_id, sim.contact.rolling_id, sim.dt, sim.pair_hist,
                   sim.pair_force, sim.pair_torque, sim.pair_roll, sim.pair_touch,
                   sim.pair_scratch, sim.n_owned)
 

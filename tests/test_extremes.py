@@ -23,7 +23,6 @@ import numpy as np
 import pytest
 
 from pdem.engine import startcheck as ic
-from pdem.app import sweep as sw
 from pdem.engine import impacts
 from pdem.core.damping import damping_ratio_for_restitution, restitution_of_damping
 from pdem.engine.startcheck import TimeStepError
@@ -31,6 +30,7 @@ from pdem.scene import SceneError, embedded_scene_text, load_scene, parse_scene
 from pdem.engine.driver import run_simulation
 from pdem.engine.monitor import InstabilityError
 from pdem.engine.simulation import Simulation
+from pdem.model import rayleigh_time
 
 GARBAGE_RESTITUTION = 0.20      # relative restitution error that counts as garbage
 CHECK_LIMIT = 0.10              # [stability] max_restitution_error, default
@@ -52,7 +52,7 @@ def read_csv(path):
 
 def impact_text(setup, reduction, frac, kind="pp", phase=0.5, e=None, friction=None, angle=0.0,
                 diagnostics_every=10, dt=None):
-    t_r = sw.rayleigh_time(SANDPILE, reduction) if setup is SETUP else setup["t_r"](reduction)
+    t_r = rayleigh_time(SANDPILE, reduction) if setup is SETUP else setup["t_r"](reduction)
     dt = frac * t_r if dt is None else dt
     text = impacts.impact_scene_text(setup, reduction, dt, kind, phase=phase, restitution=e,
                                 friction=friction, angle_deg=angle)
@@ -229,7 +229,7 @@ def test_mis_resolved_step_is_refused_with_a_step_that_works(e, kind, frac, labe
     created, at phases the check does not sample."""
     ex = start_up(SETUP, 10.0, frac, kind, e=e)
     assert ex is not None
-    dt = frac * sw.rayleigh_time(SANDPILE, 10.0)
+    dt = frac * rayleigh_time(SANDPILE, 10.0)
     msg = str(ex)
     assert f"dt = {dt:.3g} s mis-resolves a 3 m/s impact" in msg
     assert label + ": e = " in msg and needle in msg
@@ -338,7 +338,7 @@ def test_every_contact_pair_is_checked():
     material with itself and the first block's material on the second wall material (e = 0.1
     at 0.5 t_R, over-damped by a third); the five other pairs (e = 0.98) pass. Each is named,
     with the largest step that passes; force=True builds the simulation and keeps the rows."""
-    dt = 0.5 * sw.rayleigh_time(SANDPILE, 10.0)
+    dt = 0.5 * rayleigh_time(SANDPILE, 10.0)
     scene = parse_scene(MIXED_SCENE.format(dt=dt), source="mixed.toml")
     with pytest.raises(TimeStepError) as err:
         Simulation(scene)

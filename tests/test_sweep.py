@@ -11,6 +11,7 @@ import pytest
 from pdem.app import sweep as sw
 from pdem.engine import impacts
 from pdem.engine.simulation import Simulation
+from pdem.model import rayleigh_time
 from pdem.scene import load_scene, parse_scene
 
 SMALL_SCENE = """# eight alumina spheres dropped into a glass box
@@ -217,8 +218,8 @@ def setup():
 
 def test_rayleigh_time_scales_with_reduction():
     scene = load_scene("sandpile")
-    assert sw.rayleigh_time(scene, 1) == pytest.approx(1.657e-6, rel=1e-3)   # paper.md
-    assert sw.rayleigh_time(scene, 10) == pytest.approx(5.24e-6, rel=1e-3)
+    assert rayleigh_time(scene, 1) == pytest.approx(1.657e-6, rel=1e-3)   # paper.md
+    assert rayleigh_time(scene, 10) == pytest.approx(5.24e-6, rel=1e-3)
 
 
 def test_micro_benchmarks_fine_step(setup):
@@ -248,7 +249,7 @@ def test_oblique_impact_in_gross_sliding_matches_the_closed_form(setup, angle):
     Maw, Barber & Fawcett 1976, Wear 38:101-114, the large-angle limit), e the measured normal
     restitution."""
     it = setup["pw"]
-    dt = 0.2 * sw.rayleigh_time(load_scene("sandpile"), 10.0)
+    dt = 0.2 * rayleigh_time(load_scene("sandpile"), 10.0)
     res = impacts.run_impact(impacts.impact_scene_text(setup, 10.0, dt, "pw", angle_deg=angle), "pw",
                              Simulation)
     assert res["stable"]

@@ -14,6 +14,7 @@ import numpy as np
 
 from pdem.analysis.pile import angle_of_repose, write_pile_json
 from pdem.io import list_frames, open_h5
+from pdem.model import pile_axes
 
 __all__ = ["frame_index", "read_frame", "nearest_frame", "particle_speeds", "final_state_summary",
            "first_landing_time", "pile_geometry", "measure_piles"]
@@ -108,11 +109,8 @@ def pile_geometry(scene) -> dict:
     the plane walls whose normal is along the long axis; a rectangle wall lying in a plane
     normal to the long axis (a baffle) splits the box into compartments. For the sandpile:
     x in [0, 0.2] (left of the baffle, where the feed falls) and [0.2, 0.3]."""
-    g = np.asarray(scene.simulation.gravity, float)
-    up = int(np.argmax(np.abs(g))) if np.any(g) else 2
     lo, hi = np.asarray(scene.domain.lo, float), np.asarray(scene.domain.hi, float)
-    horiz = [k for k in range(3) if k != up]
-    long_axis = max(horiz, key=lambda k: (hi[k] - lo[k], -k))
+    up, long_axis = pile_axes(scene.simulation.gravity, lo, hi)
     ends, splits = [], []
     for w in scene.walls:
         if w.kind == "plane":

@@ -44,6 +44,7 @@ import numpy as np
 
 from pdem.engine.impacts import benchmark_setup, impact_scene_text, run_impact
 from pdem.engine.simulation import Simulation
+from pdem.model import pile_axes, rayleigh_time
 from pdem.scene.writer import dump_toml
 
 PAPER_FULL_DT = 1e-6      # the paper's "initial" configuration (real moduli)
@@ -254,28 +255,6 @@ def micro_benchmarks(setup: dict, reduction: float, dt: float) -> dict:
 # the scene part
 # ------------------------------------------------------------------------------------------
 
-def rayleigh_time(scene, reduction: float) -> float:
-    """t_Rayleigh [s] of the scene's particles with E and G divided by ``reduction``."""
-    from pdem.core.materials import material_index
-    from pdem.core.timestep import compute_limits
-    scaled = dataclasses.replace(scene, contact=dataclasses.replace(
-        scene.contact, stiffness_reduction=float(reduction)))
-    index = material_index(scene)
-    kinds = {(index[b.material], float(b.radius)) for b in scene.particles}
-    particles = {"material": np.array([k[0] for k in kinds], np.int32),
-                 "radius": np.array([k[1] for k in kinds], float)}
-    t_r, _, _ = compute_limits(scaled, particles)
-    return t_r
-
-
-def _up_and_long_axes(scene) -> tuple:
-    g = np.asarray(scene.simulation.gravity, float)
-    up = int(np.argmax(np.abs(g))) if np.any(g) else 2
-    extent = np.asarray(scene.domain.hi) - np.asarray(scene.domain.lo)
-    long_ = max((k for k in range(3) if k != up), key=lambda k: extent[k])
-    return long_, up
-
-
 def _pile_function():
     """``pdem.analysis.pile.angle_of_repose`` or (None, why)."""
     try:
@@ -292,7 +271,7 @@ def measure_angle(scene, positions, radii) -> tuple:
         return math.nan, why
     if len(radii) == 0:
         return math.nan, "no particles left"
-    long_, up = _up_and_long_axes(scene)
+    up, long_ = pile_axes(scene.simulation.gravity, scene.domain.lo, scene.domain.hi)
     try:
         result = fn(np.asarray(positions, float), np.asarray(radii, float), long_, up)
         if isinstance(result, dict):
@@ -342,13 +321,11 @@ def scaled_scene(scene, reduction: float, dt: float):
 def start_up_refusal(scene, reduction: float, dt: float) -> str:
     """'' when pdem accepts dt for the scene at this reduction, else the refusal of its start-up
     check of the time step (pdem.engine.startcheck.check_time_step, which every Simulation runs)."""
-    from pdem.model.contact import ContactModel
     from pdem.engine.generate import build_particles
     from pdem.engine.startcheck import TimeStepError, check_time_step
-    from pdem.core.timestep import choose_time_step
-    scaled = scaled_scene(scene, reduction, dt)
-    ts = choose_time_step(scaled, build_particles(scaled), float(dt),
-                          ContactModel.from_scene(scaled).linear_stiffness)
+    from pdem.model import Model
+    scaled = Model.from_scene(scaled_scene(scene, reduction, dt))
+    ts = scaled.time_step(build_particles(scaled.scene), float(dt))
     try:
         check_time_step(scaled, ts, simulation_class=Simulation)
     except TimeStepError as exc:

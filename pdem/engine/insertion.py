@@ -241,12 +241,11 @@ class Inserter:
     """
 
     def __init__(self, sim):
-        scene = sim.scene
-        densities = [m.density for m in scene.materials]
+        model = sim.model
         self.dt = float(sim.dt)
-        self.inlets = [_InletState(inlet, sim.mat_index[inlet.material],
-                                   densities[sim.mat_index[inlet.material]])
-                       for inlet in scene.inlets]
+        self.inlets = [_InletState(inlet, model.mat_index[inlet.material],
+                                   float(model.densities[model.mat_index[inlet.material]]))
+                       for inlet in model.scene.inlets]
         self.history: list[dict] = []
 
     # -- engine hooks ----------------------------------------------------------------------

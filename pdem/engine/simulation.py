@@ -31,45 +31,28 @@ import numpy as np
 from decomposition import SelfComm, SlabDecomposition, SlabLayout, uniform_cuts
 
 from pdem.core.contact import pair_forces
-from pdem.model.contact import ContactModel
 from pdem.core.forces import accumulate_forces, wall_forces
 from pdem.engine.generate import build_particles
 from pdem.engine.monitor import Monitor, report_lost_particles
 from pdem.engine.state import (gather_frame, global_state, restart_arrays, restart_metadata,
                                restore_springs)
 from pdem.core.integrate import gravity_potential, kick, kick_drift, kinetic_energy_stats
-from pdem.core.materials import material_index
 from pdem.core.neighbor import (build_adjacency, build_pair_list, count_history_per_particle,
                        restore_history, store_history)
-from pdem.core.timestep import choose_time_step
-from pdem.core.walls import WALL_PLANE, WallSet, build_wall_list, check_regions_in_front
+from pdem.core.walls import build_wall_list, check_regions_in_front
+from pdem.model import Model
 
 DIAGNOSTIC_COLUMNS = ["step", "time", "particles", "contacts", "wall_contacts",
                       "max_kinetic_energy", "max_kinetic_energy_id", "total_kinetic_energy",
                       "max_overlap_ratio", "removed", "imbalance", "wall_seconds"]
-
-AXES = {"x": 0, "y": 1, "z": 2}
-
-
-def decomposition_axis(scene) -> int:
-    """The slab axis: the scene's choice, or the longest domain axis normal to gravity."""
-    choice = scene.decomposition.axis
-    if choice != "auto":
-        return AXES[choice]
-    extent = np.asarray(scene.domain.hi, float) - np.asarray(scene.domain.lo, float)
-    g = np.abs(np.asarray(scene.simulation.gravity, float))
-    candidates = [k for k in range(3) if g[k] <= 1e-12 * max(g.max(), 1e-300)] if g.max() > 0 else [0, 1, 2]
-    if not candidates:
-        candidates = [0, 1, 2]
-    return max(candidates, key=lambda k: (extent[k], -k))
-
 
 class Simulation:
     """A scene running on one rank of a communicator (``decomposition.SelfComm`` for serial)."""
 
     def __init__(self, scene, comm=None, *, dt=None, log=None, restart=None, force=False,
                  check_impacts=True):
-        """``restart``: a state dict as returned by :meth:`global_state` (plus ``step``,
+        """``scene``: a :class:`pdem.model.Model`, or a :class:`pdem.scene.Scene` (resolved into
+        one here). ``restart``: a state dict as returned by :meth:`global_state` (plus ``step``,
         ``time``, ``dt`` and the bookkeeping of :meth:`restart_metadata`) to continue from,
         bit for bit, on any number of ranks; forces are taken from it, not recomputed
         (they depend on half-step velocities that the state no longer holds).
@@ -79,48 +62,44 @@ class Simulation:
         ``pdem.engine.startcheck.TimeStepError`` (a SceneError) unless ``force`` (the library
         equivalent of ``pdem run --force``). The measured rows are in ``impact_rows``.
         ``check_impacts = False`` skips the measurement (pdem's own micro-impacts)."""
+        model = scene if isinstance(scene, Model) else Model.from_scene(scene)
+        scene = model.scene
+        self.model = model
         self.scene = scene
         self.comm = comm if comm is not None else SelfComm()
         self.rank = self.comm.rank
         self.log = log if log is not None else (lambda msg: None)
-        self.model = ContactModel.from_scene(scene)
-        self.params = self.model.kernel_params()
-        self.mat_index = material_index(scene)
-        self.walls = WallSet.from_scene(scene, self.mat_index)
+        self.contact = model.contact
+        self.params = model.params
+        self.mat_index = model.mat_index
+        self.walls = model.walls
         self.wall_geometry = self.walls.geometry
-        self.gravity = np.asarray(scene.simulation.gravity, float)
-        self.rotation = self.model.rotation
-        self.with_history = self.model.history_width > 0
-        self.domain_lo = np.asarray(scene.domain.lo, float)
-        self.domain_hi = np.asarray(scene.domain.hi, float)
+        self.gravity = model.gravity
+        self.rotation = model.rotation
+        self.with_history = model.with_history
+        self.domain_lo = model.domain_lo
+        self.domain_hi = model.domain_hi
 
         if restart is None:
             initial = build_particles(scene)
             self.n_total_initial = len(initial["radius"])
-            densities = np.array([m.density for m in scene.materials])
             initial["mass"] = (4.0 / 3.0 * math.pi * initial["radius"] ** 3
-                               * densities[initial["material"]])
+                               * model.densities[initial["material"]])
         else:
             initial = restart_arrays(restart)
             self.n_total_initial = int(restart["n_total_initial"])
             if dt is None:
                 dt = float(restart["dt"])
-        self.timestep = choose_time_step(scene, initial, dt, self.model.linear_stiffness)
+        self.timestep = model.time_step(initial, dt)
         self.dt = self.timestep.dt
         self.monitor = Monitor(scene, self.walls, self.timestep, self.comm, self.gravity,
                                self.domain_lo, self.domain_hi)
         self.impact_rows = []
         if check_impacts:
             from pdem.engine.startcheck import check_time_step
-            self.impact_rows = check_time_step(scene, self.timestep, simulation_class=type(self),
+            self.impact_rows = check_time_step(model, self.timestep, simulation_class=type(self),
                                                force=force, log=self.log)
-        # the largest sphere present or yet to be poured sets the skin and the ghost width
-        radii = [float(initial["radius"].max())] if len(initial["radius"]) else []
-        radii += [i.radius for i in getattr(scene, "inlets", ())]
-        r_max = max(radii, default=0.0)
-        skin = scene.neighbor.skin if scene.neighbor.skin is not None else 0.3 * r_max
-        self.skin = float(skin) if skin > 0 else 1e-6
-        self.ghost_width = 2.0 * r_max + self.skin
+        self.skin, self.ghost_width = model.neighbour_widths(initial["radius"])
         if restart is not None:
             # the run's own skin and ghost width: the spheres that set them may have left the
             # domain since, and the skin decides the rebuild (and so the removal) schedule
@@ -130,13 +109,12 @@ class Simulation:
         # the centre >= 2 R (1 - max_overlap_ratio); a neighbour-list rebuild follows any step
         # whose displacement since the last build exceeds skin/2, so the crossing test runs on
         # rebuild steps, or on every step when the skin is wide enough to hide such a step.
-        radii_min = [float(initial["radius"].min())] if len(initial["radius"]) else []
-        r_min = min(radii_min + [i.radius for i in getattr(scene, "inlets", ())], default=0.0)
-        self._rectangles = bool(np.any(self.walls.kind != WALL_PLANE))
+        r_min = model.smallest_radius(initial["radius"])
+        self._rectangles = model.has_rectangles
         self._cross_every_step = self._rectangles and (
             0.5 * self.skin >= 2.0 * r_min * (1.0 - scene.stability.max_overlap_ratio))
 
-        axis = decomposition_axis(scene)
+        axis = model.axis
         self.axis = axis
         cuts = uniform_cuts(self.domain_lo[axis], self.domain_hi[axis], self.comm.size)
         saved_cuts = restart.get("slab_cuts") if restart is not None else None
@@ -166,13 +144,13 @@ class Simulation:
                                else np.zeros((n, 3)))
             owned["inertia"] = 0.4 * owned["mass"] * owned["radius"] ** 2
         if self.with_history:
-            H = self.model.history_width
+            H = self.contact.history_width
             owned["contact_partner"] = np.full((n, 1), -1, np.int64)
             owned["contact_spring"] = np.zeros((n, 1, H))
             owned["wall_spring"] = np.zeros((n, self.walls.count, H))
             if restart is not None:
                 restore_springs(self, owned, restart, mine)
-        self._owned_only = [k for k in owned if k not in self.model.ghost_fields]
+        self._owned_only = [k for k in owned if k not in self.contact.ghost_fields]
         if restart is not None:
             owned["position_at_build"] = np.ascontiguousarray(build_position[mine])
 
@@ -197,7 +175,7 @@ class Simulation:
         # behind a plane wall is refused first (its particles would start behind it)
         check_regions_in_front(scene)
         from pdem.engine.insertion import Inserter
-        self.inserter = Inserter(self) if getattr(scene, "inlets", ()) else None
+        self.inserter = Inserter(self) if scene.inlets else None
         self.removed_energy = 0.0
         # neighbours close in memory from the first step (a settled bed may not rebuild for
         # thousands of steps; measured 1.35x faster than id order on a 32000-sphere bed)
@@ -230,7 +208,7 @@ class Simulation:
         run continued. Ghosts and lists are built from them, exactly as that build made them
         (lists valid until the displacement since then exceeds skin / 2), then the current
         positions are put in and sent to the ghosts."""
-        fields = self.model.ghost_fields
+        fields = self.contact.ghost_fields
         current = None
         if build_position is not None:
             current = owned["position"]
@@ -260,9 +238,9 @@ class Simulation:
         # 1 = "may hold non-zero force or spring": every pair starts so, the pair kernel keeps it
         self.pair_touch = np.ones(n_pairs, np.int8)
         self.pair_scratch = np.empty(n_pairs, np.uint32)
-        H = self.model.history_width
-        self.pair_torque = np.zeros((n_pairs if self.model.tangential != "none" else 0, 3))
-        self.pair_roll = np.zeros((n_pairs if self.model.rolling != "none" else 0, 3))
+        H = self.contact.history_width
+        self.pair_torque = np.zeros((n_pairs if self.contact.tangential != "none" else 0, 3))
+        self.pair_roll = np.zeros((n_pairs if self.contact.rolling != "none" else 0, 3))
         if self.with_history:
             self.pair_hist = np.zeros((n_pairs, H))
             restore_history(pair_lo, pair_hi, local["gid"], n_owned,
@@ -282,7 +260,7 @@ class Simulation:
             self.wall_hist_flat)
         if current is not None:
             local["position"][:n_owned] = current
-            self.decomp.refresh_ghosts(self._owned_views, self.model.ghost_refresh_fields,
+            self.decomp.refresh_ghosts(self._owned_views, self.contact.ghost_refresh_fields,
                                        self._ghost_views)
         self.wall_force = np.zeros((len(self.wall_index), 6))
         self._omega = local["angular_velocity"] if self.rotation else np.zeros((0, 3))
@@ -303,13 +281,13 @@ class Simulation:
     def _collect_owned(self) -> dict:
         """The owned rows as a dict of arrays (copies), with springs written into the tables."""
         n = self.n_owned
-        owned = {f: self.local[f][:n].copy() for f in self.model.ghost_fields}
+        owned = {f: self.local[f][:n].copy() for f in self.contact.ghost_fields}
         owned.update(self.owned_only)
         if self.with_history:
             need = count_history_per_particle(self.pair_lo, self.pair_hi, self.pair_hist, n)
             K = int(self.comm.allreduce(int(max(need, 1)), "max"))
             partner = np.full((n, K), -1, np.int64)
-            spring = np.zeros((n, K, self.model.history_width))
+            spring = np.zeros((n, K, self.contact.history_width))
             store_history(self.pair_lo, self.pair_hi, self.pair_hist, self.local["gid"], n,
                           partner, spring)
             owned["contact_partner"] = partner
@@ -373,21 +351,21 @@ class Simulation:
         loc = self.local
         contacts, ratio = pair_forces(self.pair_lo, self.pair_hi, loc["position"], loc["velocity"],
                                       self._omega, loc["radius"], loc["mass"], loc["material"],
-                                      self.params, self.model.normal_id, self.model.tangential_id,
-                                      self.model.rolling_id, self.dt, self.pair_hist,
+                                      self.params, self.contact.normal_id, self.contact.tangential_id,
+                                      self.contact.rolling_id, self.dt, self.pair_hist,
                                       self.pair_force, self.pair_torque, self.pair_roll,
                                       self.pair_touch, self.pair_scratch, self.n_owned)
         t1 = time.perf_counter()
         wall_contacts, wratio = wall_forces(
             self.n_owned, self.wall_start, self.wall_index, loc["position"], loc["velocity"],
             self._omega, loc["radius"], loc["mass"], loc["material"], self.params,
-            self.model.normal_id, self.model.tangential_id, self.model.rolling_id, self.dt,
+            self.contact.normal_id, self.contact.tangential_id, self.contact.rolling_id, self.dt,
             self.wall_geometry, self.wall_hist_flat, self.wall_force)
         t2 = time.perf_counter()
         accumulate_forces(
             self.n_owned, self.adj_start, self.adj_pair, self.adj_mid, self.pair_force,
             self.pair_torque, self.pair_roll, loc["radius"], loc["mass"],
-            self.model.tangential_id, self.model.rolling_id, self.wall_start, self.wall_force,
+            self.contact.tangential_id, self.contact.rolling_id, self.wall_start, self.wall_force,
             self.gravity, self.owned_only["force"], self._torque)
         self.timers["pairs"] += t1 - t0
         self.timers["walls"] += t2 - t1
@@ -430,7 +408,7 @@ class Simulation:
             self._rebuild()
             self.timers["rebuild"] += time.perf_counter() - t1
         else:
-            self.decomp.refresh_ghosts(self._owned_views, self.model.ghost_refresh_fields,
+            self.decomp.refresh_ghosts(self._owned_views, self.contact.ghost_refresh_fields,
                                        self._ghost_views)
             self.timers["ghosts"] += time.perf_counter() - t1
         loc = self.local  # a rebuild installs new arrays

@@ -115,7 +115,7 @@ def contact_pairs(scene) -> list:
     for b in scene.particles:
         n = len(b.positions) if b.positions is not None else b.count
         counts[(b.material, float(b.radius))] = counts.get((b.material, float(b.radius)), 0) + n
-    for i in getattr(scene, "inlets", ()):
+    for i in scene.inlets:
         counts[(i.material, float(i.radius))] = counts.get((i.material, float(i.radius)), 0) + i.count
     kinds = sorted(counts)
     pairs = []
@@ -275,14 +275,16 @@ def format_rows(rows: list) -> str:
     return "; ".join(format_row(r) for r in rows)
 
 
-def check_time_step(scene, timestep, *, simulation_class, force: bool = False, log=None) -> list:
-    """The start-up check (module docstring) for a :class:`pdem.core.timestep.TimeStepReport`.
+def check_time_step(model, timestep, *, simulation_class, force: bool = False, log=None) -> list:
+    """The start-up check (module docstring) of the resolved scene ``model``
+    (:class:`pdem.model.Model`) for a :class:`pdem.core.timestep.TimeStepReport`.
 
     ``simulation_class`` runs the micro-impacts (the Simulation being built passes its own
     class: this module cannot import it, see :mod:`pdem.engine.impacts`).
     Returns the rows of :func:`impact_check` (empty when the scene has no pair to test).
     Raises :class:`TimeStepError` on a refused step unless ``force``; with ``force`` a refused
     step is reported through ``log`` and run."""
+    scene = model.scene
     dt = float(timestep.dt)
     ratio = dt / timestep.rayleigh if timestep.rayleigh > 0 else 0.0
     # floor: a Hertz impact lasts a few t_Rayleigh, so below MIN_DT_FRACTION x t_Rayleigh it

@@ -29,7 +29,7 @@ def restore_springs(sim, owned: dict, restart: dict, mine: np.ndarray) -> None:
     row_of = np.full(int(restart["id"].max()) + 1 if len(restart["id"]) else 1, -1, np.int64)
     row_of[gid] = np.arange(n)
     keys = np.asarray(restart["pair_ids"], np.int64).reshape(-1, 2)
-    H = sim.model.history_width
+    H = sim.contact.history_width
     springs = np.asarray(restart["pair_springs"], float).reshape(-1, H)
     rows, partners, values = [], [], []
     for end, other in ((0, 1), (1, 0)):
@@ -124,7 +124,7 @@ def global_state(sim) -> dict | None:
         springs = sim.pair_hist[nz]
         wall = sim.owned_only["wall_spring"]
         wall_rows = np.repeat(gid[:n], sim.walls.count) if sim.walls.count else np.zeros(0, np.int64)
-        H = sim.model.history_width
+        H = sim.contact.history_width
         piece = (keys, springs, wall_rows, wall.reshape(-1, H))
         pieces = sim.comm.gather(piece, root=0) if sim.comm.size > 1 else [piece]
         if pieces is not None:

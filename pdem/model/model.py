@@ -1,0 +1,128 @@
+"""The scene resolved once: what the engine, its start-up check and the analyses read instead
+of re-deriving it from the raw :class:`pdem.scene.Scene`.
+
+:class:`Model` holds the contact model (pair table, sub-model ids) and the kernel table, the
+material index and densities, the walls, gravity, the domain, the rotation and history flags,
+the decomposition axis and the pile axes. What also depends on the particles present (the
+time-step report, the skin and ghost width) is resolved by :meth:`Model.time_step` and
+:meth:`Model.neighbour_widths` from the particle arrays, once per simulation."""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from pdem.core.materials import material_index
+from pdem.core.timestep import TimeStepReport, choose_time_step, compute_limits
+from pdem.core.walls import WALL_PLANE, WallSet
+from pdem.model.contact import ContactModel
+from pdem.scene import Scene
+
+AXES = {"x": 0, "y": 1, "z": 2}
+
+
+def longest_axis(extent, candidates) -> int:
+    """The candidate axis of largest ``extent`` (the lowest index among equals)."""
+    return max(candidates, key=lambda k: (extent[k], -k))
+
+
+def pile_axes(gravity, lo, hi) -> tuple[int, int]:
+    """(up, long): up = the axis against gravity (the largest |g| component; z without gravity),
+    long = the longer horizontal extent of the domain ``lo``..``hi`` [m]."""
+    g = np.asarray(gravity, float)
+    up = int(np.argmax(np.abs(g))) if np.any(g) else 2
+    extent = np.asarray(hi, float) - np.asarray(lo, float)
+    return up, longest_axis(extent, [k for k in range(3) if k != up])
+
+
+def decomposition_axis(choice: str, gravity, lo, hi) -> int:
+    """The slab axis: ``choice`` ("x", "y", "z"), or for "auto" the longest domain axis normal
+    to gravity (any axis without gravity, or when none is normal to it)."""
+    if choice != "auto":
+        return AXES[choice]
+    extent = np.asarray(hi, float) - np.asarray(lo, float)
+    g = np.abs(np.asarray(gravity, float))
+    candidates = [k for k in range(3) if g[k] <= 1e-12 * max(g.max(), 1e-300)] if g.max() > 0 else [0, 1, 2]
+    if not candidates:
+        candidates = [0, 1, 2]
+    return longest_axis(extent, candidates)
+
+
+def rayleigh_time(scene, reduction: float) -> float:
+    """t_Rayleigh [s] of the scene's particle blocks with E and G divided by ``reduction``."""
+    scaled = dataclasses.replace(scene, contact=dataclasses.replace(
+        scene.contact, stiffness_reduction=float(reduction)))
+    index = material_index(scene)
+    kinds = {(index[b.material], float(b.radius)) for b in scene.particles}
+    particles = {"material": np.array([k[0] for k in kinds], np.int32),
+                 "radius": np.array([k[1] for k in kinds], float)}
+    t_r, _, _ = compute_limits(scaled, particles)
+    return t_r
+
+
+@dataclass
+class Model:
+    """A scene resolved for the engine (see the module docstring). Build with :meth:`from_scene`."""
+    scene: Scene
+    contact: ContactModel
+    params: np.ndarray           # (n_mat, n_mat, N_PARAMS) kernel table, 0 for pairs that never touch
+    mat_index: dict
+    densities: np.ndarray        # (n_mat,) [kg/m^3]
+    walls: WallSet
+    gravity: np.ndarray          # (3,) [m/s^2]
+    domain_lo: np.ndarray        # (3,) [m]
+    domain_hi: np.ndarray        # (3,) [m]
+    axis: int                    # slab axis of the decomposition
+    up_axis: int
+    long_axis: int
+
+    @classmethod
+    def from_scene(cls, scene) -> "Model":
+        contact = ContactModel.from_scene(scene)
+        index = material_index(scene)
+        gravity = np.asarray(scene.simulation.gravity, float)
+        lo = np.asarray(scene.domain.lo, float)
+        hi = np.asarray(scene.domain.hi, float)
+        up, long_ = pile_axes(scene.simulation.gravity, scene.domain.lo, scene.domain.hi)
+        return cls(scene=scene, contact=contact, params=contact.kernel_params(), mat_index=index,
+                   densities=np.array([m.density for m in scene.materials]),
+                   walls=WallSet.from_scene(scene, index), gravity=gravity, domain_lo=lo,
+                   domain_hi=hi,
+                   axis=decomposition_axis(scene.decomposition.axis, gravity, lo, hi),
+                   up_axis=up, long_axis=long_)
+
+    @property
+    def rotation(self) -> bool:
+        """Whether angular velocity is integrated (some sub-model makes torque)."""
+        return self.contact.rotation
+
+    @property
+    def with_history(self) -> bool:
+        """Whether contacts carry a history (springs)."""
+        return self.contact.history_width > 0
+
+    @property
+    def has_rectangles(self) -> bool:
+        """Whether any wall is a rectangle (two-sided plate)."""
+        return bool(np.any(self.walls.kind != WALL_PLANE))
+
+    def time_step(self, particles: dict, dt: float | None = None) -> TimeStepReport:
+        """The time step and its limits for ``particles`` (arrays ``material``, ``radius``) and
+        the scene's inlets; ``dt`` overrides the scene's choice (pdem.core.timestep)."""
+        return choose_time_step(self.scene, particles, dt, self.contact.linear_stiffness)
+
+    def neighbour_widths(self, radius: np.ndarray) -> tuple[float, float]:
+        """(skin, ghost width) [m]: the largest sphere present (``radius``) or yet to be poured
+        sets both; the skin is the scene's, else 0.3 R_max (never 0)."""
+        radii = [float(radius.max())] if len(radius) else []
+        radii += [i.radius for i in self.scene.inlets]
+        r_max = max(radii, default=0.0)
+        skin = self.scene.neighbor.skin if self.scene.neighbor.skin is not None else 0.3 * r_max
+        skin = float(skin) if skin > 0 else 1e-6
+        return skin, 2.0 * r_max + skin
+
+    def smallest_radius(self, radius: np.ndarray) -> float:
+        """The smallest sphere present (``radius``) or yet to be poured [m] (0 if none)."""
+        radii_min = [float(radius.min())] if len(radius) else []
+        return min(radii_min + [i.radius for i in self.scene.inlets], default=0.0)
