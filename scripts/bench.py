@@ -335,7 +335,7 @@ def worker_time(args) -> int:
     sim = settled_simulation(n, args.dt, comm, layout=args.layout)
     setup = time.perf_counter() - t0
     quiet = lambda *a, **k: None   # noqa: E731
-    result = {"size": n, "particles": sim.n_total_initial, "ranks": comm.size, "dt": args.dt,
+    result = {"size": n, "particles": sim.next_id, "ranks": comm.size, "dt": args.dt,
               "layout": args.layout, "dt_used": sim.dt,
               "steps": args.steps, "repeats": args.repeats, "warmup": args.warmup,
               "setup_s": setup, "status": "ok", "windows": [], "loadavg_before": load0}

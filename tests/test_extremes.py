@@ -589,9 +589,9 @@ def test_one_particle_bounces_on_the_floor():
     text = embedded_scene_text("sphere-on-plane")
     scene = parse_scene(text)
     sim = Simulation(scene)
-    assert sim.n_total_initial >= 1
+    assert sim.next_id >= 1
     s = run_simulation(sim, 2000, None, log=lambda *a: None, write_frames=False)
-    assert s.particles == sim.n_total_initial
+    assert s.particles == sim.next_id
     assert np.all(np.isfinite(sim.local["position"][:sim.n_owned]))
 
 

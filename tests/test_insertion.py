@@ -110,7 +110,7 @@ def check_new_particles(sim, first_new, pts, nrm, gaps):
     rad = sim.local["radius"][:n]
     gid = sim.local["gid"][:n]
     new = np.flatnonzero(gid >= first_new)
-    assert len(new) == sim.n_total_initial - first_new
+    assert len(new) == sim.next_id - first_new
     d = np.linalg.norm(pos[new, None, :] - pos[None, :, :], axis=2) - rad[new, None] - rad[None, :]
     d[np.arange(len(new)), new] = np.inf  # not against itself
     wall = np.einsum("iwk,wk->iw", pos[new, None, :] - pts[None], nrm) - rad[new, None]
@@ -131,17 +131,17 @@ def poured():
     v0 = np.asarray(scene.inlets[0].velocity)
     times, counts, gaps, velocity_errors = [], [], [], []
     for _ in range(STEPS):
-        before = sim.n_total_initial
+        before = sim.next_id
         sim.advance()
         times.append(sim.time)
-        counts.append(sim.n_total_initial)
-        if sim.n_total_initial > before:
+        counts.append(sim.next_id)
+        if sim.next_id > before:
             new = check_new_particles(sim, before, pts, nrm, gaps)
             # free particles: one half kick of gravity since insertion
             v = sim.local["velocity"][new]
             velocity_errors.append(np.abs(v - (v0 + 0.5 * sim.dt * g)).max())
         if sim.step % 500 == 0:
-            sim.diagnostics()      # audits particles == n_total_initial - removed
+            sim.diagnostics()      # audits particles == next_id - removed
             sim.check_energy()     # inserted energy is booked: no false instability
     return sim, np.array(times), np.array(counts), gaps, velocity_errors
 
@@ -150,7 +150,7 @@ def test_pour_inserts_everything_requested(poured):
     sim, _, counts, _, _ = poured
     ins = sim.inserter
     assert ins.inserted == ins.requested == 200
-    assert counts[-1] == sim.n_total_initial == 200
+    assert counts[-1] == sim.next_id == 200
     row = sim.diagnostics()
     assert row["particles"] == 200 and row["removed"] == 0
     assert row["contacts"] > 50, "the pile should have formed"
@@ -218,7 +218,7 @@ def test_same_for_any_number_of_ranks(tmp_path):
         assert len(par["cuts"]) == n + 1
         for key in ("id", "position", "v", "omega", "radius", "mass", "type", "f", "pair_ids",
                     "pair_springs", "wall_springs", "history", "min_gaps", "insertion_state",
-                    "n_total_initial", "inserted", "requested"):
+                    "next_id", "inserted", "requested"):
             assert np.array_equal(serial[key], par[key]), f"{key} differs on {n} ranks"
 
 
@@ -241,15 +241,15 @@ def test_region_too_small_falls_behind_honestly():
     pts, nrm = plane_walls(scene)
     gaps = []
     for _ in range(500):   # 0.01 s: the schedule asks for all 50 by 0.005 s
-        before = sim.n_total_initial
+        before = sim.next_id
         sim.advance()
-        if sim.n_total_initial > before:
+        if sim.next_id > before:
             check_new_particles(sim, before, pts, nrm, gaps)
     ins = sim.inserter
     assert ins.requested == 50
     assert ins.inserted >= 1 and ins.inserted < 5   # one sphere at a time: it must fall out of the way
     assert gaps and min(gaps) >= 0.0
-    assert sim.diagnostics()["particles"] == ins.inserted == sim.n_total_initial
+    assert sim.diagnostics()["particles"] == ins.inserted == sim.next_id
     text = ins.summary()
     assert f"requested 50, inserted {ins.inserted} of 50" in text
     assert f"{50 - ins.inserted} behind" in text
@@ -278,7 +278,7 @@ def test_state_restore_continues_bit_for_bit(poured):
     state = again.global_state()
     for key in ("id", "position", "v", "omega", "f", "pair_ids", "pair_springs"):
         assert np.array_equal(full[key], state[key]), key
-    assert again.inserter.inserted == 200 and again.n_total_initial == 200
+    assert again.inserter.inserted == 200 and again.next_id == 200
 
 
 def test_restore_refuses_a_foreign_state():
@@ -297,7 +297,7 @@ def test_restore_refuses_a_foreign_state():
 def test_time_step_and_ghosts_cover_inlet_particles():
     scene = scene_of(POUR)
     sim = Simulation(scene)
-    assert sim.n_total_initial == 0
+    assert sim.next_id == 0
     assert sim.skin == pytest.approx(0.3 * 0.0025) and sim.ghost_width == pytest.approx(
         2 * 0.0025 + 0.3 * 0.0025)
     assert sim.decomp.ghost_width == sim.ghost_width
@@ -334,7 +334,7 @@ def test_embedded_pour_scene():
         sim.advance()
     first_batch = min(inlet.count, region_capacity(inlet) // 2)
     assert first_batch > 20
-    assert sim.inserter.inserted == sim.inserter.requested == sim.n_total_initial == first_batch
+    assert sim.inserter.inserted == sim.inserter.requested == sim.next_id == first_batch
 
 
 def test_cli_run_reports_requested_and_inserted(tmp_path):

@@ -255,7 +255,7 @@ def _cmd_run(args, out, comm) -> int:
         if ck.pdem_version != __version__:
             say(f"  warning: the checkpoint was written by pdem {ck.pdem_version}, this is "
                 f"{__version__}; same layout, but the continuation may not be bit-identical")
-    say(f"  {sim.n_total_initial} particles, {len(scene.walls)} walls; contact {scene.contact.normal}/"
+    say(f"  {sim.next_id} particles, {len(scene.walls)} walls; contact {scene.contact.normal}/"
         f"{scene.contact.damping}/{scene.contact.tangential}, stiffness reduction "
         f"{scene.contact.stiffness_reduction:g}")
     r = ts.ratios()

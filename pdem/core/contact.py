@@ -289,8 +289,8 @@ def contact_force(nx, ny, nz, overlap, vx, vy, vz, R_eff, M_eff, params, mi, mj,
 # of BLOCK values per quantity), the contact law runs over the whole block in a loop without
 # branches, which LLVM turns into SIMD code, and the results are written back per pair. The
 # law's square roots and divisions are what the scalar loop waited on; SIMD lanes do them four
-# (AVX2) at a time. Measured at N = 4000 (1 rank): pair kernel 550 -> 240 us per step, of
-# which the branch-free scan alone took 135 -> 50 us.
+# (AVX2) at a time, which at N = 4000 (1 rank) takes the pair kernel from 550 to 240 us per
+# step (the branch-free scan from 135 to 50 us).
 BLOCK = 64
 (_DX, _DY, _DZ, _RA, _RB, _MA, _MB, _VX, _VY, _VZ, _WX, _WY, _WZ, _SX, _SY, _SZ,
  _E, _G, _ZN, _ZT, _MU, _KL, _KLM, _KR,

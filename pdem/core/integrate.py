@@ -40,7 +40,7 @@ def kick_drift(n_owned, dt, pos, vel, force, mass, omega, torque, inertia, rotat
         if d2 > worst:
             worst = d2
         # NaN must reach the stability check, and stay: a later finite d2 would win a plain
-        # comparison against it (found when a NaN particle no longer poisoned its partners)
+        # comparison against it, so a separate flag remembers it
         not_finite |= not d2 <= math.inf
     return math.nan if not_finite else worst
 

@@ -82,7 +82,7 @@ def particle_kinds(scene, particles, extra_kinds=None) -> list[tuple[int, float]
     name, radius)), sorted."""
     import numpy as np
     index = {m.name: k for k, m in enumerate(scene.materials)}
-    extra = [(index[m.material], float(m.radius)) for m in getattr(scene, "inlets", ())]
+    extra = [(index[m.material], float(m.radius)) for m in scene.inlets]
     extra += [(index[m] if isinstance(m, str) else int(m), float(r))
               for m, r in (extra_kinds or ())]
     mats = np.asarray(particles["material"]).astype(float) if len(particles["radius"]) else np.zeros(0)

@@ -110,8 +110,9 @@ class WallSet:
         return out
 
 
-# columns of the packed wall geometry (one row per wall): passing one small 2-D array to the
-# kernels instead of eight separate ones measured ~10x faster in the wall loop
+# columns of the packed wall geometry (one row per wall): one small 2-D array the kernels read
+# row by row keeps a wall's data together in memory, where eight separate arrays would make
+# the wall loop about ten times slower
 G_KIND = 0
 G_POINT = 1        # 3 columns: plane point / rectangle corner
 G_NORMAL = 4       # 3 columns
@@ -214,7 +215,7 @@ def check_regions_in_front(scene) -> None:
     regions = [(f"particles[{b}]", blk.region_lo, blk.region_hi)
                for b, blk in enumerate(scene.particles) if blk.positions is None]
     regions += [(f"inlets[{k}]", inl.region_lo, inl.region_hi)
-                for k, inl in enumerate(getattr(scene, "inlets", ()))]
+                for k, inl in enumerate(scene.inlets)]
     for label, lo, hi in regions:
         lo = np.asarray(lo, float)
         hi = np.asarray(hi, float)

@@ -26,8 +26,8 @@ owns and to the walls; one ``allreduce_array(-gap, "max")`` gives the global sma
 same on every rank and independent of how particles are split over ranks (each particle is owned
 once). Then, identically on every rank, candidates are taken in order: one is accepted if its
 gap is >= 0, it does not overlap a candidate accepted before it in this batch, and the batch
-still needs particles. Accepted particles get ids ``n_total_initial, n_total_initial + 1, ...``
-in candidate order (every rank raises ``sim.n_total_initial`` by the number accepted) and are
+still needs particles. Accepted particles get ids ``next_id, next_id + 1, ...``
+in candidate order (every rank raises ``sim.next_id`` by the number accepted) and are
 appended, with zero force, spin and springs, on the rank that owns their position.
 
 Energy balance: the energy a new particle brings in (kinetic + gravitational) is booked with
@@ -292,8 +292,8 @@ class Inserter:
         if n_acc == 0:
             return owned
         pos = cand[accepted]
-        gid = sim.n_total_initial + np.arange(n_acc, dtype=np.int64)
-        sim.n_total_initial += n_acc
+        gid = sim.next_id + np.arange(n_acc, dtype=np.int64)
+        sim.next_id += n_acc
         vel = np.asarray(inlet.velocity, np.float64)
         self._book_energy(sim, s, pos, vel, n_acc)
         mine = sim.decomp.layout.owner(pos) == sim.rank

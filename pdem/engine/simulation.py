@@ -16,9 +16,10 @@ One step (velocity Verlet, pdem.core.integrate):
 
 The stability checks live in pdem.engine.monitor (``sim.monitor``), the state by id (frames,
 checkpoints, restart installation) in pdem.engine.state, the run loop in pdem.engine.driver.
-The slabs, ghosts and migration come from ``decomposition`` through the communicator object the
-Simulation is given (pour insertion asks the same layout who owns a new particle); pdem never
-imports mpi4py.
+The slabs, ghosts and migration come from ``decomposition`` (a SlabDecomposition over the
+communicator the Simulation is given); pour insertion asks the same layout which rank owns a new
+particle, and the run command (pdem.app.cli) builds the communicator and reports the
+decomposition's errors. pdem never imports mpi4py.
 """
 from __future__ import annotations
 
@@ -82,12 +83,14 @@ class Simulation:
 
         if restart is None:
             initial = build_particles(scene)
-            self.n_total_initial = len(initial["radius"])
+            # one past the largest id given so far: the ids 0 .. next_id - 1 exist or were
+            # removed (the diagnostics audit), and pour insertion numbers on from it
+            self.next_id = len(initial["radius"])
             initial["mass"] = (4.0 / 3.0 * math.pi * initial["radius"] ** 3
                                * model.densities[initial["material"]])
         else:
             initial = restart_arrays(restart)
-            self.n_total_initial = int(restart["n_total_initial"])
+            self.next_id = int(restart["n_total_initial"])   # the checkpoint's name for it
             if dt is None:
                 dt = float(restart["dt"])
         self.timestep = model.time_step(initial, dt)
@@ -177,8 +180,9 @@ class Simulation:
         from pdem.engine.insertion import Inserter
         self.inserter = Inserter(self) if scene.inlets else None
         self.removed_energy = 0.0
-        # neighbours close in memory from the first step (a settled bed may not rebuild for
-        # thousands of steps; measured 1.35x faster than id order on a 32000-sphere bed)
+        # neighbours close in memory from the first step: a settled bed may not rebuild for
+        # thousands of steps, each of which would otherwise pay for the scattered memory
+        # access of rows in id (pour, spatially random) order
         owned = self._sort_for_locality(owned)
         self._install(owned, initial=True, build_position=owned.pop("position_at_build", None))
         if restart is None:
@@ -297,7 +301,7 @@ class Simulation:
     def _rebuild(self) -> None:
         owned = self._collect_owned()
         # the springs now live in the per-particle tables: free the pair and wall-list arrays
-        # (~330 of ~710 B per particle at N = 32000) before the copies that migration, sorting
+        # (close to half the memory per particle) before the copies that migration, sorting
         # and the new lists make, rather than holding both generations at once
         self._free_lists()
         # particles that left the open domain box are removed and counted
@@ -454,10 +458,10 @@ class Simulation:
             "total_kinetic_energy": float(sums[3]), "max_overlap_ratio": ratio,
             "removed": int(sums[4]), "imbalance": imbalance,
         }
-        expected = self.n_total_initial - int(sums[4])
+        expected = self.next_id - int(sums[4])
         if int(sums[0]) != expected:
             report_lost_particles(self.comm, self.local["gid"][:n], self.removed_ids,
-                                  self.n_total_initial, self.step, expected, int(sums[0]))
+                                  self.next_id, self.step, expected, int(sums[0]))
         energy = float(sums[3] + sums[5] + sums[7])
         self.monitor.last_energy = (energy, float(sums[6]), best, best_id)
         return row

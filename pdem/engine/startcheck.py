@@ -63,8 +63,8 @@ CHECK_PHASES = (0.0, 0.2, 0.4, 0.6, 0.8)
 
 # Why [stability] max_energy_gain (pdem.scene) defaults to 1e-3 of the impact's kinetic
 # energy: the elastic limit (e = 1) leaves velocity Verlet an energy error of either sign that
-# shrinks with the steps per contact; measured on the sandpile's alumina at reduction 10,
-# 3 m/s, e = 1, worst of three phases: |gain| <= 1.4e-4 at 0.2 t_Rayleigh, 5e-4 at 0.5 t_R,
+# shrinks with the steps per contact; for the sandpile's alumina at reduction 10, 3 m/s,
+# e = 1, worst of three phases, it is |gain| <= 1.4e-4 at 0.2 t_Rayleigh, 5e-4 at 0.5 t_R,
 # 4.7e-3 at 0.95 t_R. 1e-3 accepts the integration error of a resolved elastic contact and
 # refuses a contact that comes back with more energy than that.
 

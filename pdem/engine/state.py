@@ -73,7 +73,7 @@ def restart_metadata(sim) -> dict:
     reference = sim.monitor.energy_reference
     return {
         "step": sim.step, "time": sim.time, "dt": sim.dt,
-        "n_total_initial": sim.n_total_initial, "removed": removed,
+        "n_total_initial": sim.next_id, "removed": removed,
         "removed_ids": ids[by_id], "removed_energies": energies[by_id],
         "removed_energy": removed_energy, "rebuilds": sim.rebuilds,
         "skin": sim.skin, "ghost_width": sim.ghost_width,

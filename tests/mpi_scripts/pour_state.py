@@ -26,12 +26,12 @@ def main():
     gaps = np.array([h["min_gap"] for h in ins.history], float)
     # every rank must hold the same insertion state
     states = comm.allgather(ins.state_json())
-    counts = comm.allgather(int(sim.n_total_initial))
+    counts = comm.allgather(int(sim.next_id))
     if comm.rank == 0:
         assert all(s == states[0] for s in states), "insertion state differs between ranks"
-        assert all(c == counts[0] for c in counts), "n_total_initial differs between ranks"
+        assert all(c == counts[0] for c in counts), "next_id differs between ranks"
         np.savez(out, size=comm.size, cuts=sim.decomp.layout.cuts, contacts=diag["contacts"],
-                 particles=diag["particles"], n_total_initial=sim.n_total_initial,
+                 particles=diag["particles"], next_id=sim.next_id,
                  inserted=ins.inserted, requested=ins.requested, history=hist, min_gaps=gaps,
                  insertion_state=np.array(states[0]), rebuilds=sim.rebuilds, **state)
         print(f"ranks {comm.size} particles {diag['particles']} contacts {diag['contacts']} "
