@@ -311,7 +311,7 @@ def test_block_loops_compile_to_simd(name, rows):
 
     import numba
 
-    from pdem.core import kernel
+    from pdem.core import contact as kernel
 
     fn = numba.njit(error_model="numpy")(getattr(kernel, name).py_func)
     b = np.ones(getattr(kernel, rows) * BLOCK)
