@@ -23,8 +23,9 @@ def main(args, out, comm) -> int:
 
     from pdem.io import CheckpointError, plot_kinetic_energy
     from pdem.scene import load_scene
-    from pdem.engine.simulation import (Simulation, load_checkpoint_collective, restore_insertion,
-                                        run_simulation)
+    from pdem.engine.driver import run_simulation
+    from pdem.engine.simulation import Simulation
+    from pdem.engine.state import load_checkpoint_collective, restore_insertion
 
     def read_input():
         positive("dt", args.dt)
@@ -95,7 +96,7 @@ def main(args, out, comm) -> int:
         if ck.pdem_version != __version__:
             say(f"  warning: the checkpoint was written by pdem {ck.pdem_version}, this is "
                 f"{__version__}; same layout, but the continuation may not be bit-identical")
-    say(f"  {sim.n_total_initial} particles, {len(scene.walls)} walls; contact {scene.contact.normal}/"
+    say(f"  {sim.next_id} particles, {len(scene.walls)} walls; contact {scene.contact.normal}/"
         f"{scene.contact.damping}/{scene.contact.tangential}, stiffness reduction "
         f"{scene.contact.stiffness_reduction:g}")
     r = ts.ratios()

@@ -49,7 +49,8 @@ import math
 from pathlib import Path
 
 from pdem.analysis.tradeoff import compare_to_reference, finalize, summarize_members
-from pdem.app.sweep_impacts import micro_benchmarks, rayleigh_time, start_up_refusal
+from pdem.app.sweep_impacts import micro_benchmarks, start_up_refusal
+from pdem.model import rayleigh_time
 from pdem.app.sweep_members import REST_KINETIC_ENERGY, MemberError, member_doc, run_member
 from pdem.app.sweep_figures import plot, plot_angle, plot_kinetic_energy, plot_piles, plot_pareto
 from pdem.app.sweep_report import fmt, paper_paragraph, short, write_csv, write_markdown

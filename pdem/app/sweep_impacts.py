@@ -22,12 +22,11 @@ from __future__ import annotations
 import dataclasses
 import math
 
-import numpy as np
 
 from pdem.engine.impacts import impact_scene_text, run_impact
 from pdem.engine.simulation import Simulation
 
-__all__ = ["OBLIQUE_ANGLE_DEG", "PHASES", "micro_benchmarks", "rayleigh_time", "scaled_scene",
+__all__ = ["OBLIQUE_ANGLE_DEG", "PHASES", "micro_benchmarks", "scaled_scene",
            "start_up_refusal"]
 
 OBLIQUE_ANGLE_DEG = 20.0  # from the normal: tan 20 deg = 0.36 < 3.5 mu (1 + e) for mu >= 0.1
@@ -102,20 +101,6 @@ def micro_benchmarks(setup: dict, reduction: float, dt: float) -> dict:
     return row
 
 
-def rayleigh_time(scene, reduction: float) -> float:
-    """t_Rayleigh [s] of the scene's particles with E and G divided by ``reduction``."""
-    from pdem.core.materials import material_index
-    from pdem.core.timestep import compute_limits
-    scaled = dataclasses.replace(scene, contact=dataclasses.replace(
-        scene.contact, stiffness_reduction=float(reduction)))
-    index = material_index(scene)
-    kinds = {(index[b.material], float(b.radius)) for b in scene.particles}
-    particles = {"material": np.array([k[0] for k in kinds], np.int32),
-                 "radius": np.array([k[1] for k in kinds], float)}
-    t_r, _, _ = compute_limits(scaled, particles)
-    return t_r
-
-
 def scaled_scene(scene, reduction: float, dt: float):
     """The scene with ``contact.stiffness_reduction`` and ``simulation.dt`` replaced."""
     return dataclasses.replace(
@@ -126,13 +111,11 @@ def scaled_scene(scene, reduction: float, dt: float):
 def start_up_refusal(scene, reduction: float, dt: float) -> str:
     """'' when pdem accepts dt for the scene at this reduction, else the refusal of its start-up
     check of the time step (pdem.engine.startcheck.check_time_step, which every Simulation runs)."""
-    from pdem.model.contact import ContactModel
     from pdem.engine.generate import build_particles
     from pdem.engine.startcheck import TimeStepError, check_time_step
-    from pdem.core.timestep import choose_time_step
-    scaled = scaled_scene(scene, reduction, dt)
-    ts = choose_time_step(scaled, build_particles(scaled), float(dt),
-                          ContactModel.from_scene(scaled).linear_stiffness)
+    from pdem.model import Model
+    scaled = Model.from_scene(scaled_scene(scene, reduction, dt))
+    ts = scaled.time_step(build_particles(scaled.scene), float(dt))
     try:
         check_time_step(scaled, ts, simulation_class=Simulation)
     except TimeStepError as exc:

@@ -2,7 +2,7 @@
 
 What it measures
 ----------------
-Particle-steps per second (N x steps / wall seconds) of ``pdem.engine.simulation.run_simulation``
+Particle-steps per second (N x steps / wall seconds) of ``pdem.engine.driver.run_simulation``
 (the driver the CLI uses, without file output: diagnostics and the energy check every
 ``output.diagnostics_every`` = 100 steps, as in a normal run) on a SETTLED bed:
 

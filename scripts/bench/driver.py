@@ -45,7 +45,8 @@ sys.path.insert(0, {scripts!r})
 from bench.beds import scene_text
 from decomposition import world_comm
 from pdem.scene import parse_scene
-from pdem.engine.simulation import Simulation, run_simulation
+from pdem.engine.driver import run_simulation
+from pdem.engine.simulation import Simulation
 scene = parse_scene(scene_text(200, 5e-6, 0.04, 0.03))
 sim = Simulation(scene, world_comm(), dt=5e-6)
 run_simulation(sim, 2, None, log=lambda *a, **k: None, write_frames=False)

@@ -126,7 +126,7 @@ def worker_settle(args) -> int:
 def worker_time(args) -> int:
     from decomposition import world_comm
     from pdem.engine.monitor import InstabilityError
-    from pdem.engine.simulation import run_simulation
+    from pdem.engine.driver import run_simulation
 
     comm = world_comm()
     root = comm.rank == 0
@@ -136,7 +136,7 @@ def worker_time(args) -> int:
     t0 = time.perf_counter()
     sim = settled_simulation(n, args.dt, comm, layout=args.layout)
     setup = time.perf_counter() - t0
-    result = {"size": n, "particles": sim.n_total_initial, "ranks": comm.size, "dt": args.dt,
+    result = {"size": n, "particles": sim.next_id, "ranks": comm.size, "dt": args.dt,
               "layout": args.layout, "dt_used": sim.dt,
               "steps": args.steps, "repeats": args.repeats, "warmup": args.warmup,
               "setup_s": setup, "status": "ok", "windows": [], "loadavg_before": load0}
@@ -185,7 +185,7 @@ def worker_probe(args) -> int:
     largest particle kinetic energy every 0.005 s (energy monitor and overlap check active)."""
     from decomposition import world_comm
     from pdem.engine.monitor import InstabilityError
-    from pdem.engine.simulation import run_simulation
+    from pdem.engine.driver import run_simulation
 
     comm = world_comm()
     sim = settled_simulation(args.size, args.dt, comm, layout=args.layout)
