@@ -53,6 +53,11 @@ def _build_parser() -> argparse.ArgumentParser:
     g.add_argument("--steps", type=int, default=None, help="number of time steps to run")
     r.add_argument("--dt", type=float, default=None, help="time step [s], overrides the scene")
     r.add_argument("--no-frames", action="store_true", help="write diagnostics only")
+    r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="set",
+                   help="change the scene before it is validated (repeatable): a dotted key "
+                        "path and a TOML value, e.g. --set simulation.dt=2e-6 --set "
+                        "interactions.0.friction=0.3 --set 'contact.normal=\"linear\"'; the "
+                        "checkpoint stores the changed scene")
     r.add_argument("--restart", type=Path, default=None, metavar="CHECKPOINT",
                    help="continue from a checkpoint (DIR/checkpoint.h5) of this scene, bit for "
                         "bit, on any number of ranks: --steps N / --duration T more, or without "

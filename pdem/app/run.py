@@ -31,7 +31,7 @@ def main(args, out, comm) -> int:
         positive("duration", args.duration)
         if args.steps is not None and args.steps < 0:
             raise UsageError(f"--steps = {args.steps}: must be >= 0")
-        return load_scene(args.scene)
+        return load_scene(args.scene, overrides=args.set)
 
     scene = agree(comm, read_input)  # every rank reads the scene file for itself
     root = comm.rank == 0
@@ -89,6 +89,8 @@ def main(args, out, comm) -> int:
 
     agree(comm, make_out_dir)
     say(f"pdem {__version__}: scene {scene.name} ({scene.source}) on {comm.size} rank(s)")
+    if scene.overrides:
+        say("  changed by --set " + ", --set ".join(scene.overrides))
     if ck is not None:
         say(f"  restart from {args.restart}: step {sim.step}, t = {sim.time:.6g} s (written by "
             f"pdem {ck.pdem_version} on {ck.ranks} rank(s))")
@@ -144,7 +146,8 @@ def main(args, out, comm) -> int:
         name = signal.Signals(summary.interrupted).name
         say(f"interrupted by {name} at step {sim.step} (t = {sim.time:.6g} s); checkpoint "
             f"written to {summary.checkpoint}; continue with: python -m pdem run {args.scene} "
-            f"--restart {summary.checkpoint}")
+            + "".join(f"--set '{item}' " for item in scene.overrides)
+            + f"--restart {summary.checkpoint}")
         return 128 + summary.interrupted
     return EXIT_OK
 

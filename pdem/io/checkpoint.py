@@ -68,8 +68,10 @@ SCALARS = {"step": int, "time": float, "dt": float, "n_total_initial": int, "rem
            "last_overlap_ratio": float,
            "last_contacts": int, "last_wall_contacts": int}
 # parts of a resolved scene that may change between a run and its continuation: they do not
-# enter the physics (where output goes, how long to run, what the scene is called)
-NON_PHYSICS_KEYS = ("name", "source", "description", "output", "simulation.duration")
+# enter the physics (where output goes, how long to run, what the scene is called, which
+# --set items produced the values, which are themselves compared)
+NON_PHYSICS_KEYS = ("name", "source", "description", "output", "simulation.duration",
+                    "overrides")
 
 
 class CheckpointError(ValueError):

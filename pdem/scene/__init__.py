@@ -8,23 +8,36 @@ The dataclasses (:mod:`pdem.scene.types`) are the contract between the parser an
 simulation: keep their field names and meanings.
 
 Modules: ``types`` (dataclasses, model names, numeric bounds), ``reader`` (typed, range-checked
-access to the TOML document), ``parse_physics`` / ``parse_bodies`` / ``parse_run`` (one parser
+access to the TOML document), ``overrides`` (``--set``), ``parse_physics`` / ``parse_bodies`` / ``parse_run`` (one parser
 per section), ``parse`` (``parse_scene``), ``load`` (embedded scenes, ``load_scene``,
 ``source_text``), ``writer`` (``dump_toml``, the one TOML writer).
 
 Public functions
 ----------------
-``load_scene(source) -> Scene``
+``load_scene(source, overrides=()) -> Scene``
     ``source`` is a path to a TOML file or the name of an embedded scene (``pdem/scene/embedded/NAME.toml``).
     An existing file wins over an embedded scene of the same name.
-``parse_scene(text, source="<string>", name="scene") -> Scene``
+``parse_scene(text, source="<string>", name="scene", overrides=()) -> Scene``
     The same from TOML text (``source`` is what error messages name).
+``overrides`` (``pdem run --set KEY=VALUE``, :mod:`pdem.scene.overrides`)
+    ``"KEY=VALUE"`` strings applied in order to the TOML document before it is validated, so
+    that the result is checked exactly as a file is. ``KEY`` is a dotted path: table keys by
+    name, array entries by zero-based index (``simulation.dt``, ``interactions.0.friction``,
+    ``materials.alumina.density``, ``simulation.gravity.2``); ``VALUE`` a TOML value
+    (``2e-6``, ``true``, ``"linear"``, ``[0, 0, -9.81]``). A missing key or table is created
+    (then checked as a file's would be); a top-level key that is not a section, an index past
+    the end of an array, a path through a plain value or an invalid TOML value is a
+    ``SceneError`` naming the ``--set`` item; an error of the changed scene ends with
+    ``(in the scene as changed by --set ...)``. ``Scene.overrides`` keeps the items.
 ``list_embedded_scenes() -> list[tuple[str, str]]``
     ``(name, description)`` of every embedded scene, sorted by name.
 ``embedded_scene_text(name) -> str``
     The TOML text of an embedded scene.
 ``source_text(scene) -> str``
-    The TOML text a scene was read from (its file or embedded scene); "" if unknown.
+    The TOML text a scene was read from (its file or embedded scene); "" if unknown. With
+    overrides, the changed document (``pdem.scene.writer.dump_toml``) headed by the
+    description and the ``--set`` items as comments: it parses to the same scene without
+    overrides (this is what a checkpoint stores).
 
 Scene file format (units SI)
 ----------------------------

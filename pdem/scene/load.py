@@ -6,7 +6,14 @@ import os
 from importlib import resources
 from pathlib import Path
 
+try:  # Python >= 3.11
+    import tomllib
+except ModuleNotFoundError:  # pragma: no cover - Python 3.10
+    import tomli as tomllib  # type: ignore[no-redef]
+
+from pdem.scene.overrides import apply_overrides
 from pdem.scene.parse import _description, parse_scene
+from pdem.scene.writer import dump_toml
 from pdem.scene.types import Scene, SceneError
 
 
@@ -36,8 +43,9 @@ def embedded_scene_text(name: str) -> str:
     return (_scene_dir() / f"{name}.toml").read_text(encoding="utf-8")
 
 
-def load_scene(source: str) -> Scene:
-    """Load and validate a scene from a TOML file path or an embedded scene name."""
+def load_scene(source: str, overrides=()) -> Scene:
+    """Load and validate a scene from a TOML file path or an embedded scene name, with the
+    ``"KEY=VALUE"`` ``overrides`` (``--set``) applied before validation."""
     source = os.fspath(source)
     path = Path(source)
     if path.is_file():
@@ -45,23 +53,34 @@ def load_scene(source: str) -> Scene:
             text = path.read_text(encoding="utf-8")
         except (OSError, UnicodeDecodeError) as err:
             raise SceneError(f"{source}: cannot read scene file: {err}") from None
-        return parse_scene(text, source=source, name=path.stem)
+        return parse_scene(text, source=source, name=path.stem, overrides=overrides)
     if path.exists():
         raise SceneError(f"{source}: not a file; give a scene TOML file or an embedded scene name")
     names = _embedded_names()
     if source in names:
         return parse_scene(embedded_scene_text(source), source=f"<embedded {source}>",
-                           name=source)
+                           name=source, overrides=overrides)
     raise SceneError(f"{source}: no such scene file, and no embedded scene of that name; "
                      "embedded scenes: " + ", ".join(names))
 
 
 def source_text(scene: Scene) -> str:
-    """The TOML text a scene was read from (the file, or the embedded scene); "" if unknown."""
+    """The TOML text a scene was read from (the file, or the embedded scene); "" if unknown.
+
+    For a scene read with ``overrides`` (``--set``), the text of the changed document
+    (:func:`pdem.scene.writer.dump_toml`), headed by the description and the ``--set`` items
+    as comments: parsed without overrides, it gives the same scene."""
     src = str(scene.source)
     try:
         if src.startswith("<embedded ") and src.endswith(">"):
-            return embedded_scene_text(src[len("<embedded "):-1])
-        return Path(src).read_text(encoding="utf-8")
+            text = embedded_scene_text(src[len("<embedded "):-1])
+        else:
+            text = Path(src).read_text(encoding="utf-8")
     except Exception:  # noqa: BLE001 - a scene parsed from a string, a file gone since
         return ""
+    if not scene.overrides:
+        return text
+    doc = apply_overrides(tomllib.loads(text), scene.overrides, src)
+    head = [f"# {scene.description}"] if scene.description else []
+    head += [f"# {src} with --set {item}" for item in scene.overrides]
+    return "\n".join(head) + "\n" + dump_toml(doc)

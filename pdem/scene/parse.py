@@ -9,6 +9,7 @@ try:  # Python >= 3.11
 except ModuleNotFoundError:  # pragma: no cover - Python 3.10
     import tomli as tomllib  # type: ignore[no-redef]
 
+from pdem.scene.overrides import apply_overrides
 from pdem.scene.parse_bodies import _check_pairs, _parse_inlets, _parse_particles, _parse_walls
 from pdem.scene.parse_physics import (_parse_contact, _parse_domain, _parse_interactions,
                                       _parse_materials, _parse_simulation)
@@ -26,12 +27,28 @@ def _description(text: str) -> str:
     return first.lstrip("#").strip() if first.startswith("#") else ""
 
 
-def parse_scene(text: str, source: str = "<string>", name: str = "scene") -> Scene:
-    """Parse and validate scene TOML ``text``; ``source`` is what error messages name."""
+def parse_scene(text: str, source: str = "<string>", name: str = "scene",
+                overrides=()) -> Scene:
+    """Parse and validate scene TOML ``text``; ``source`` is what error messages name.
+
+    ``overrides``: ``"KEY=VALUE"`` strings applied to the document before it is validated
+    (:func:`pdem.scene.overrides.apply_overrides`); an error in the changed scene says so."""
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise SceneError(f"{source}: invalid TOML: {err}") from None
+    overrides = tuple(overrides)
+    if not overrides:
+        return _parse_doc(doc, text, source, name, ())
+    doc = apply_overrides(doc, overrides, source)
+    try:
+        return _parse_doc(doc, text, source, name, overrides)
+    except SceneError as err:
+        raise SceneError(f"{err} (in the scene as changed by --set "
+                         + ", --set ".join(overrides) + ")") from None
+
+
+def _parse_doc(doc: dict, text: str, source: str, name: str, overrides: tuple) -> Scene:
     r = _Reader(source)
     r.check_keys(doc, "", _TOP_KEYS)
     simulation = _parse_simulation(r, doc)
@@ -50,4 +67,4 @@ def parse_scene(text: str, source: str = "<string>", name: str = "scene") -> Sce
                  contact=contact, materials=materials, interactions=interactions, walls=walls,
                  particles=particles, output=output, neighbor=neighbor,
                  decomposition=decomposition, stability=stability,
-                 description=_description(text), inlets=inlets)
+                 description=_description(text), inlets=inlets, overrides=overrides)

@@ -155,6 +155,7 @@ class Scene:
     stability: StabilitySettings = field(default_factory=StabilitySettings)
     description: str = ""            # one line: the scene file's leading "# ..." comment
     inlets: Tuple[Inlet, ...] = ()   # pour insertion ([[inlets]]), pdem.engine.insertion
+    overrides: Tuple[str, ...] = ()  # the --set KEY=VALUE items applied to the source's text
 
 
 NORMAL_MODELS = ("hertz", "linear")
