@@ -212,7 +212,7 @@ def check_regions_in_front(scene) -> None:
     raises the distance by R (|n_x| + |n_y| + |n_z|) >= R."""
     from pdem.scene import SceneError
     regions = [(f"particles[{b}]", blk.region_lo, blk.region_hi)
-               for b, blk in enumerate(scene.particles) if blk.positions is None]
+               for b, blk in enumerate(scene.particles) if blk.region_lo is not None]
     regions += [(f"inlets[{k}]", inl.region_lo, inl.region_hi)
                 for k, inl in enumerate(getattr(scene, "inlets", ()))]
     for label, lo, hi in regions:

@@ -32,12 +32,19 @@ Generated blocks
     ``count`` cells are filled with one sphere at the cell centre, x fastest, then y, then z.
     A block whose count exceeds the number of cells is refused (the message says how many fit).
 
+File blocks
+-----------
+``[[particles]] file = ...`` blocks are read by :func:`pdem.engine.packings.load_file_blocks`
+and placed like explicit particles, in declaration order.
+
 Checks (all raise ``SceneError``, naming the scene file): no two initial particles overlap
 (centre distance < sum of radii; explicit and lattice particles are checked against everything
 placed before them), no particle overlaps a wall (plane: signed distance from the plane,
 along its normal, < radius; rectangle: distance to the closest point of the plate < radius),
 and no generated block's region crosses or lies behind a plane wall
-(``pdem.core.walls.check_regions_in_front``; planes are one-sided).
+(``pdem.core.walls.check_regions_in_front``; planes are one-sided). A block with ``overlaps =
+"allow"`` (explicit or file) is exempt from the overlap and wall-contact checks, not from the
+behind-a-plane one; later blocks are still checked against its particles.
 """
 from __future__ import annotations
 
@@ -48,6 +55,7 @@ from numba import njit
 
 from pdem.scene import ParticleBlock, Scene, SceneError
 from pdem.core.walls import check_regions_in_front, describe_wall
+from pdem.engine.packings import load_file_blocks
 
 MAX_TRIES = 10_000             # consecutive rejected candidates before a random block gives up
 RSA_JAMMING_FRACTION = 0.38    # random sequential addition of spheres jams at ~0.384
@@ -151,6 +159,14 @@ def _insert_checked(start, end, pos, rad, head, nxt, origin, inv_cell, mask):
 
 
 @njit(cache=True)
+def _insert_unchecked(start, end, pos, head, nxt, origin, inv_cell, mask):
+    """Insert rows start..end-1 without an overlap test (``overlaps = "allow"``), so that later
+    blocks are still checked against them."""
+    for i in range(start, end):
+        _grid_insert(i, pos, head, nxt, origin, inv_cell, mask)
+
+
+@njit(cache=True)
 def _rsa_consume(cand, n_placed, end, r, pos, rad, head, nxt, origin, inv_cell, mask,
                  fails, max_tries):
     """Random sequential addition over the candidate centres ``cand`` (M, 3), in order.
@@ -249,7 +265,8 @@ def _place_random(scene: Scene, b: int, block: ParticleBlock, start: int, pos, r
                          f"{MAX_TRIES} tries")
 
 
-def _check_walls(scene: Scene, pos: np.ndarray, rad: np.ndarray, block_of: np.ndarray) -> None:
+def _check_walls(scene: Scene, pos: np.ndarray, rad: np.ndarray, block_of: np.ndarray,
+                 allowed: np.ndarray) -> None:
     for w, wall in enumerate(scene.walls):
         label = f"walls[{w}]" + (f" ({wall.name!r})" if wall.name else "")
         if wall.kind == "plane":
@@ -266,7 +283,7 @@ def _check_walls(scene: Scene, pos: np.ndarray, rad: np.ndarray, block_of: np.nd
             closest = c + s[:, None] * e1 + t[:, None] * e2
             dist = np.sqrt(np.sum((pos - closest) ** 2, axis=1))
             what = "distance from the plate"
-        bad = np.flatnonzero(dist < rad)
+        bad = np.flatnonzero((dist < rad) & ~(allowed & (dist >= 0.0)))
         if bad.size:
             i = int(bad[0])
             if wall.kind == "plane" and dist[i] < 0.0:
@@ -280,7 +297,8 @@ def _check_walls(scene: Scene, pos: np.ndarray, rad: np.ndarray, block_of: np.nd
             raise SceneError(
                 f"{scene.source}: particles[{int(block_of[i])}]: particle {i} (centre "
                 f"{_fmt_vec(pos[i])}, radius {rad[i]:g}) overlaps {label}, a {wall.kind}: "
-                f"{what} {dist[i]:.6g} m < radius; initial particles must not touch walls")
+                f"{what} {dist[i]:.6g} m < radius; initial particles must not touch walls "
+                "(a settled packing may: set overlaps = \"allow\" in its [[particles]] block)")
 
 
 def build_particles(scene: Scene) -> dict:
@@ -292,7 +310,9 @@ def build_particles(scene: Scene) -> dict:
     """
     # a generated region behind a plane wall is refused before any placement is tried
     check_regions_in_front(scene)
-    sizes = [_block_size(b) for b in scene.particles]
+    files = load_file_blocks(scene)     # {block index: arrays} of the file = ... blocks
+    sizes = [len(files[b]["radius"]) if b in files else _block_size(blk)
+             for b, blk in enumerate(scene.particles)]
     n = int(sum(sizes))
     pos = np.zeros((n, 3), dtype=np.float64)
     vel = np.zeros((n, 3), dtype=np.float64)
@@ -300,11 +320,13 @@ def build_particles(scene: Scene) -> dict:
     rad = np.zeros(n, dtype=np.float64)
     mat = np.zeros(n, dtype=np.int32)
     block_of = np.zeros(n, dtype=np.int64)
+    allowed = np.zeros(n, dtype=bool)   # particles of overlaps = "allow" blocks
     index = {m.name: k for k, m in enumerate(scene.materials)}
 
     # Hashed grid of cell size = the largest diameter: any overlap partner lies in the 27 cells
     # around a centre.
-    rmax = max((b.radius for b in scene.particles), default=1.0)
+    rmax = max((float(files[b]["radius"].max()) if b in files else blk.radius
+                for b, blk in enumerate(scene.particles)), default=1.0)
     inv_cell = 1.0 / (2.0 * rmax)
     table = 16
     while table < 2 * n:
@@ -318,10 +340,16 @@ def build_particles(scene: Scene) -> dict:
     start = 0
     for b, (block, size) in enumerate(zip(scene.particles, sizes)):
         end = start + size
-        rad[start:end] = block.radius
-        mat[start:end] = index[block.material]
+        if b not in files:
+            rad[start:end] = block.radius
+            mat[start:end] = index[block.material]
         block_of[start:end] = b
-        if block.positions is not None:
+        allowed[start:end] = block.overlaps == "allow"
+        if b in files:
+            for arr, key in ((pos, "position"), (vel, "velocity"), (omega, "angular_velocity"),
+                             (rad, "radius"), (mat, "material")):
+                arr[start:end] = files[b][key]
+        elif block.positions is not None:
             pos[start:end] = np.asarray(block.positions, dtype=np.float64)
             if block.velocities is not None:
                 vel[start:end] = np.asarray(block.velocities, dtype=np.float64)
@@ -329,10 +357,12 @@ def build_particles(scene: Scene) -> dict:
                 omega[start:end] = np.asarray(block.angular_velocities, dtype=np.float64)
         else:
             vel[start:end] = np.asarray(block.velocity, dtype=np.float64)
-        if block.positions is None and block.arrangement == "random":
+        if allowed[start]:
+            _insert_unchecked(start, end, pos, head, nxt, origin, inv_cell, mask)
+        elif b not in files and block.positions is None and block.arrangement == "random":
             _place_random(scene, b, block, start, pos, rad, grid)
         else:
-            if block.positions is None:
+            if b not in files and block.positions is None:
                 pos[start:end] = _lattice_positions(scene, b, block)
             i, j = _insert_checked(start, end, pos, rad, head, nxt, origin, inv_cell, mask)
             if i >= 0:
@@ -342,10 +372,11 @@ def build_particles(scene: Scene) -> dict:
                     f"(particles[{int(block_of[j])}], centre {_fmt_vec(pos[j])}, radius "
                     f"{rad[j]:g}) and {i} (particles[{int(block_of[i])}], centre "
                     f"{_fmt_vec(pos[i])}, radius {rad[i]:g}) overlap by {overlap:.6g} m; "
-                    "initial particles must not overlap")
+                    "initial particles must not overlap (a settled packing may: set overlaps "
+                    "= \"allow\" in its [[particles]] block)")
         start = end
 
-    _check_walls(scene, pos, rad, block_of)
+    _check_walls(scene, pos, rad, block_of, allowed)
     return {
         "position": pos,
         "velocity": vel,

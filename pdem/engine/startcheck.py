@@ -55,6 +55,7 @@ from dataclasses import dataclass
 from typing import Optional
 
 from pdem.engine import impacts
+from pdem.engine.packings import particle_kinds
 from pdem.scene import MIN_DT_FRACTION, Interaction, Material, SceneError
 
 # Onset of contact within a step, as the fraction of a step of travel beyond 2 steps at which
@@ -111,12 +112,7 @@ def contact_pairs(scene) -> list:
     """Every :class:`ContactPair` the scene can produce (see the module docstring)."""
     mats = {m.name: m for m in scene.materials}
     inter = {it.materials: it for it in scene.interactions}
-    counts: dict = {}
-    for b in scene.particles:
-        n = len(b.positions) if b.positions is not None else b.count
-        counts[(b.material, float(b.radius))] = counts.get((b.material, float(b.radius)), 0) + n
-    for i in getattr(scene, "inlets", ()):
-        counts[(i.material, float(i.radius))] = counts.get((i.material, float(i.radius)), 0) + i.count
+    counts = particle_kinds(scene)
     kinds = sorted(counts)
     pairs = []
     for a, (ma, ra) in enumerate(kinds):

@@ -89,7 +89,34 @@ Sections and keys ("required" = no default; every other key may be left out):
     generated: ``count`` >= 1, ``arrangement`` = ``"random"`` | ``"lattice"``, ``region`` =
     ``{ lo = [...], hi = [...] }`` inside the domain with lo < hi, ``seed`` >= 0 (default 0),
     ``velocity`` 3-vector for every particle of the block (default zero). Placement: see
-    :mod:`pdem.engine.generate`.
+    :mod:`pdem.engine.generate`. An explicit block may set ``overlaps = "allow"`` (below).
+``[[particles]]`` read from a file (a settled bed, another code's packing; readers in
+    :mod:`pdem.io.packing`, checks in :mod:`pdem.engine.packings`): ``file`` (required; a
+    relative path is relative to the scene file's folder, or to the working folder for an
+    embedded scene or scene text; must exist when the scene is read), ``format`` (required)
+    = ``"lammps-data"`` (a LAMMPS/LIGGGHTS data file, atom style sphere or granular, SI
+    units: Atoms ``id type diameter density x y z [nx ny nz]``, optional Velocities
+    ``id vx vy vz wx wy wz``) | ``"csv"`` (a header row naming the columns ``x, y, z``
+    (required), ``radius``, ``vx, vy, vz``, ``wx, wy, wz``, ``id``, ``type``) | ``"pdem"``
+    (a frame of a pdem run: the run folder or its particles.h5; ``step`` >= 0 picks a frame
+    by step, ``time`` >= 0 [s] the one nearest that time, at most one of them; default the
+    last frame). Exactly one of ``material`` = a material name (every particle of the file)
+    and ``types`` = an inline table of file type -> material name (``types = { 1 =
+    "alumina", 2 = "glass" }``; keys are integers >= 1 for LAMMPS atom types, >= 0 for a CSV
+    type column or a pdem frame's type, the source run's material index); every type in the
+    file must be mapped. ``radius`` > 0 [m]: only for a CSV without a radius column (and then
+    required); the other formats give every radius. ``overlaps`` = ``"error"`` (default) |
+    ``"allow"``. Particles keep the file's order (ascending id; CSV row order without an id
+    column) and get ids in declaration order as every block does. When the particles are
+    built, a density (LAMMPS) or a mass (pdem frame) must equal the mapped material's to 1e-6
+    relative (masses come from the materials), centres must lie strictly inside the domain,
+    radii, speeds and spins within the bounds below. A file block's materials count as
+    present for the ``[[interactions]]`` rule, each with itself too.
+    ``overlaps = "allow"`` (explicit and file blocks): the block's particles may overlap each
+    other, earlier blocks and walls (settled packings are in contact); a centre behind a plane
+    wall is still refused, and later blocks are still checked against (and placed around)
+    them. Without it, the first overlapping pair or touched wall is an error that names this
+    option.
 ``[[inlets]]`` (optional): pour insertion (see :mod:`pdem.engine.insertion`). ``material``, ``radius`` >
     0 [m], ``count`` >= 1 (particles to insert in total), ``rate`` > 0 [particles/s] and
     ``region = { lo = [...], hi = [...] }`` (inside the domain, lo < hi, at least one diameter
@@ -149,6 +176,7 @@ from pdem.scene.types import (
     Interaction,
     Wall,
     ParticleBlock,
+    ParticleFile,
     Inlet,
     OutputSettings,
     NeighborSettings,
@@ -163,6 +191,8 @@ from pdem.scene.types import (
     ROLLING_MODELS,
     WALL_KINDS,
     ARRANGEMENTS,
+    PACKING_FORMATS,
+    OVERLAP_POLICIES,
     DECOMPOSITION_AXES,
     MAX_LENGTH,
     MAX_SPEED,
@@ -188,6 +218,7 @@ __all__ = [
     "Interaction",
     "Wall",
     "ParticleBlock",
+    "ParticleFile",
     "Inlet",
     "OutputSettings",
     "NeighborSettings",
@@ -207,6 +238,8 @@ __all__ = [
     "ROLLING_MODELS",
     "WALL_KINDS",
     "ARRANGEMENTS",
+    "PACKING_FORMATS",
+    "OVERLAP_POLICIES",
     "DECOMPOSITION_AXES",
     "MAX_LENGTH",
     "MAX_SPEED",

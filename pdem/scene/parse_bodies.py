@@ -7,13 +7,15 @@ import math
 from typing import Tuple
 
 from pdem.scene.reader import _SEED, _Reader, _count, _fmt, _interval
+from pdem.scene.parse_files import parse_file_block
 from pdem.scene.types import (ARRANGEMENTS, MAX_COUNT, MAX_LENGTH, MAX_SPEED, MAX_SPIN,
-                              MAX_TIME, MIN_RADIUS, WALL_KINDS, Domain, Inlet, Interaction,
-                              ParticleBlock, Vec3, Wall)
+                              MAX_TIME, MIN_RADIUS, OVERLAP_POLICIES, WALL_KINDS, Domain, Inlet,
+                              Interaction, ParticleBlock, Vec3, Wall)
 
 _PLANE_KEYS = ("kind", "point", "normal", "material", "name")
 _RECTANGLE_KEYS = ("kind", "corner", "edge1", "edge2", "material", "name")
-_EXPLICIT_KEYS = ("material", "radius", "positions", "velocities", "angular_velocities")
+_EXPLICIT_KEYS = ("material", "radius", "positions", "velocities", "angular_velocities",
+                  "overlaps")
 _GENERATED_KEYS = ("material", "radius", "count", "arrangement", "region", "seed", "velocity")
 _REGION_KEYS = ("lo", "hi")
 _INLET_KEYS = ("material", "radius", "count", "rate", "region", "velocity", "seed", "start",
@@ -85,6 +87,9 @@ def _parse_particles(r: _Reader, doc: dict, names: Tuple[str, ...],
     out = []
     for i, t in enumerate(entries):
         path = f"particles[{i}]"
+        if "file" in t:
+            out.append(parse_file_block(r, t, path, names))
+            continue
         explicit = "positions" in t
         generated = any(k in t for k in ("count", "arrangement", "region"))
         if explicit and generated:
@@ -93,8 +98,9 @@ def _parse_particles(r: _Reader, doc: dict, names: Tuple[str, ...],
                                "(count, arrangement, region), not both; it has positions and "
                                + ", ".join(extra))
         if not explicit and not generated:
-            raise r.fail(path, "needs either positions = [[x, y, z], ...] (explicit particles) "
-                               "or count, arrangement and region (a generated block)")
+            raise r.fail(path, "needs either positions = [[x, y, z], ...] (explicit particles), "
+                               "count, arrangement and region (a generated block) or file = "
+                               "\"...\" (particles read from a packing file)")
         if explicit:
             r.check_keys(t, path, _EXPLICIT_KEYS, what="an explicit [[particles]] block")
         else:
@@ -118,7 +124,9 @@ def _parse_particles(r: _Reader, doc: dict, names: Tuple[str, ...],
                 vel[key] = v
             out.append(ParticleBlock(material=material, radius=radius, positions=positions,
                                      velocities=vel["velocities"],
-                                     angular_velocities=vel["angular_velocities"]))
+                                     angular_velocities=vel["angular_velocities"],
+                                     overlaps=r.choice(t, "overlaps", f"{path}.overlaps",
+                                                       OVERLAP_POLICIES, "error")))
             continue
         count = r.integer(t, "count", f"{path}.count", check=_count(MAX_COUNT))
         arrangement = r.choice(t, "arrangement", f"{path}.arrangement", ARRANGEMENTS)
@@ -192,7 +200,14 @@ def _check_pairs(r: _Reader, interactions: Tuple[Interaction, ...], walls: Tuple
     have = {it.materials for it in interactions}
     first_block: dict = {}     # material -> label of the first block / inlet that uses it
     count: dict = {}
+    from_file = set()          # materials of file blocks: the file may hold any number
     for i, b in enumerate(particles):
+        if b.file is not None:
+            for m in ([b.material] if b.material else [m for _, m in b.file.types]):
+                first_block.setdefault(m, f"particles[{i}]")
+                from_file.add(m)
+                count.setdefault(m, 0)
+            continue
         first_block.setdefault(b.material, f"particles[{i}]")
         n = len(b.positions) if b.positions is not None else b.count
         count[b.material] = count.get(b.material, 0) + n
@@ -206,9 +221,11 @@ def _check_pairs(r: _Reader, interactions: Tuple[Interaction, ...], walls: Tuple
     needed = []
     for a_i, a in enumerate(pm):
         for b in pm[a_i:]:
-            if a == b and count[a] < 2:
+            if a == b and count[a] < 2 and a not in from_file:
                 continue  # a single particle cannot touch one of its own material
-            if a == b:
+            if a == b and a in from_file:
+                why = f"particle-particle: {first_block[a]} reads {_fmt(a)} particles from a file"
+            elif a == b:
                 why = (f"particle-particle: the scene has {count[a]} {_fmt(a)} particles, "
                        f"first in {first_block[a]}")
             else:

@@ -74,9 +74,19 @@ class Wall:
 
 
 @dataclass(frozen=True)
+class ParticleFile:
+    """Where a ``[[particles]] file = ...`` block reads its particles (pdem.engine.packings)."""
+    path: str                        # as written; a relative path is relative to the scene file
+    format: str                      # one of PACKING_FORMATS
+    types: Tuple[Tuple[int, str], ...] = ()   # file type -> material name, sorted by type
+    step: Optional[int] = None       # "pdem": the frame of this step
+    time: Optional[float] = None     # "pdem": the frame nearest this time [s]
+
+
+@dataclass(frozen=True)
 class ParticleBlock:
-    material: str
-    radius: float
+    material: str                    # "" for a file block with a types map
+    radius: float                    # 0.0 for a file block whose file gives the radii
     # explicit particles
     positions: Optional[Tuple[Vec3, ...]] = None
     velocities: Optional[Tuple[Vec3, ...]] = None
@@ -88,6 +98,9 @@ class ParticleBlock:
     region_hi: Optional[Vec3] = None
     seed: int = 0
     velocity: Vec3 = (0.0, 0.0, 0.0)  # initial velocity of every generated particle
+    # particles read from a file (pdem.io.packing)
+    file: Optional[ParticleFile] = None
+    overlaps: str = "error"          # "allow": explicit / file particles may start in contact
 
 
 @dataclass(frozen=True)
@@ -164,6 +177,8 @@ TANGENTIAL_MODELS = ("mindlin", "none")
 ROLLING_MODELS = ("none", "constant_torque", "epsd")
 WALL_KINDS = ("plane", "rectangle")
 ARRANGEMENTS = ("random", "lattice")
+PACKING_FORMATS = ("lammps-data", "csv", "pdem")
+OVERLAP_POLICIES = ("error", "allow")
 DECOMPOSITION_AXES = ("auto", "x", "y", "z")
 OUTPUT_FORMATS = ("xdmf", "vtu")
 EXTRA_FIELDS = ("f", "rank")
