@@ -1,6 +1,6 @@
 """The ``pdem`` command (``python -m pdem``): the argument parser, and the dispatch to the
 commands (``run``: :mod:`pdem.app.run`; ``params``, ``scenes``, ``scene``: :mod:`pdem.app.info`;
-``plot``, ``sweep``, ``study``: the modules of :data:`PLUGIN_COMMANDS`).
+``plot``, ``sweep``, ``study``, ``export``: the modules of :data:`PLUGIN_COMMANDS`).
 
 Exit status: see ``EXIT_STATUS_HELP``. Under MPI every rank runs this; only rank 0 prints, and
 an error on any rank ends every rank promptly.
@@ -25,6 +25,7 @@ PLUGIN_COMMANDS = {
     "plot": ("pdem.app.plot", "redraw kinetic_energy.png of one or more run folders (overlay)"),
     "sweep": ("pdem.app.sweep", "measure the speed-accuracy trade over stiffness reductions and time steps"),
     "study": ("pdem.app.study", "reproduce the paper's comparison (initial vs reduction 1)"),
+    "export": ("pdem.app.export", "write a frame of a run as a LAMMPS/LIGGGHTS data file or a CSV"),
 }
 
 
