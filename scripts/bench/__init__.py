@@ -22,12 +22,9 @@ Particle-steps per second (N x steps / wall seconds) of ``pdem.engine.simulation
   the contacts per particle seen in the timed windows (2 x pair contacts / N; wall contacts / N
   separately), the phase breakdown from ``Simulation.timers`` and peak RSS.
 
-The settled positions overlap a little (they are in contact), so they cannot go through the
-scene parser's explicit ``positions`` block (``build_particles`` refuses overlapping initial
-particles and particles touching walls). The benchmark therefore builds the scene from a parsed
-template with ``dataclasses.replace`` (an explicit ParticleBlock with the cached positions, for
-the record) and hands the cached arrays to ``Simulation`` by substituting
-``pdem.engine.simulation.build_particles`` for the duration of the constructor only.
+The settled positions overlap a little (they are in contact), so the bed is loaded as a
+``[[particles]] file = "bench-cache/bed_<N>_<layout>.csv"`` block (``format = "csv"``, written
+from the cached bed with every double exact) with ``overlaps = "allow"``.
 
 Usage
 -----

@@ -7,7 +7,6 @@ times in s.
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 from pathlib import Path
 
@@ -49,8 +48,9 @@ def box_bounds(n: int) -> tuple[tuple[float, float, float], tuple[float, float, 
 
 
 def scene_text(n: int, dt: float, lx: float | None = None, ly: float | None = None,
-               seed: int = 1, diagnostics_every: int = 100) -> str:
-    """TOML of the benchmark bed: n spheres as a random block over the box floor."""
+               seed: int = 1, diagnostics_every: int = 100, particles: dict | None = None) -> str:
+    """TOML of the benchmark bed: n spheres as a random block over the box floor (or the
+    ``[[particles]]`` table ``particles`` instead of that block)."""
     from pdem.scene.writer import dump_toml
     if lx is None or ly is None:
         lx, ly = BEDS[n]
@@ -70,7 +70,8 @@ def scene_text(n: int, dt: float, lx: float | None = None, ly: float | None = No
                          for pair in (("alumina", "alumina"), ("alumina", "glass"))],
         "walls": [{"name": name, "kind": "plane", "point": list(point), "normal": list(normal),
                    "material": "glass"} for name, point, normal in planes],
-        "particles": [{"material": "alumina", "radius": RADIUS, "count": n,
+        "particles": [particles if particles is not None else
+                      {"material": "alumina", "radius": RADIUS, "count": n,
                        "arrangement": "random",
                        "region": {"lo": [0.0, 0.0, z0], "hi": [lx, ly, z1]}, "seed": seed}],
         "output": {"interval": 1.0, "diagnostics_every": diagnostics_every, "progress_every": 1e9},
@@ -94,43 +95,46 @@ def locality_order(pos):
     return np.lexsort((np.arange(len(pos)), key))
 
 
-def settled_simulation(n: int, dt: float, comm, keep_velocities: bool = False,
-                       layout: str = "sorted"):
-    """A Simulation of the cached settled bed of n particles (zero velocities unless asked).
-
-    ``layout = "sorted"``: particles renumbered in spatial cell order (as pdem orders rows after
-    a rebuild); ``"id"``: the cached order (pour ids, spatially random)."""
+def bed_file(n: int, keep_velocities: bool = False, layout: str = "sorted") -> Path:
+    """The cached settled bed of n particles as a CSV packing (pdem.io.packing) in the row
+    order of ``layout``, with zero velocities unless asked; written when missing or older
+    than the bed."""
     import numpy as np
-    import pdem.engine.simulation as simmod
-    from pdem.scene import ParticleBlock, parse_scene
+    from pdem.io.packing import write_csv_packing
 
+    path = CACHE / f"bed_{n}_{layout}{'_v' if keep_velocities else ''}.csv"
+    if path.exists() and path.stat().st_mtime >= bed_path(n).stat().st_mtime:
+        return path
     data = np.load(bed_path(n))
     pos = np.ascontiguousarray(data["position"], dtype=np.float64)
-    m = len(pos)
     # "sorted": the row order pdem itself gives after a rebuild; the constructor does not sort,
     # and a settled bed may go thousands of steps without a rebuild, so an id-ordered (spatially
     # random) bed would be timed with a random memory layout
-    order = locality_order(pos) if layout == "sorted" else np.arange(m)
-    pos = np.ascontiguousarray(pos[order])
-    # template: the same scene with a one-particle generated block, then an explicit block
-    lx, ly = BEDS[n]
-    template = parse_scene(scene_text(1, dt, lx, ly), source=f"<bench bed {n}>", name=f"bed{n}")
-    block = ParticleBlock(material="alumina", radius=RADIUS,
-                          positions=tuple(map(tuple, pos.tolist())))
-    scene = dataclasses.replace(template, particles=(block,))
-    vel = np.ascontiguousarray(data["v"][order]) if keep_velocities else np.zeros((m, 3))
-    omega = np.ascontiguousarray(data["omega"][order]) if keep_velocities else np.zeros((m, 3))
-    arrays = {"position": pos, "velocity": vel, "angular_velocity": omega,
-              "radius": np.full(m, RADIUS), "material": np.zeros(m, np.int32),
-              "gid": np.arange(m, dtype=np.int64)}
-    original = simmod.build_particles
-    simmod.build_particles = lambda _scene: {k: v.copy() for k, v in arrays.items()}
-    try:
-        # no start-up impact check: its micro-impacts would be built by the patched
-        # build_particles, and the bed is timed at the paper's step on purpose (a settled bed
-        # has no 3 m/s impacts; the check refuses that step for them)
-        sim = simmod.Simulation(scene, comm, dt=dt, check_impacts=False)
-    finally:
-        simmod.build_particles = original
-    return sim
+    order = locality_order(pos) if layout == "sorted" else np.arange(len(pos))
+    zero = np.zeros((len(pos), 3))
+    write_csv_packing(path, {"position": pos[order],
+                             "velocity": data["v"][order] if keep_velocities else zero,
+                             "omega": data["omega"][order] if keep_velocities else zero})
+    return path
 
+
+def settled_simulation(n: int, dt: float, comm, keep_velocities: bool = False,
+                       layout: str = "sorted"):
+    """A Simulation of the cached settled bed of n particles (zero velocities unless asked),
+    loaded through ``[[particles]] file = ...`` with ``overlaps = "allow"`` (a settled bed is
+    in contact with itself and the floor).
+
+    ``layout = "sorted"``: particles renumbered in spatial cell order (as pdem orders rows after
+    a rebuild); ``"id"``: the cached order (pour ids, spatially random)."""
+    from pdem.engine.simulation import Simulation
+    from pdem.scene import parse_scene
+
+    lx, ly = BEDS[n]
+    block = {"file": str(bed_file(n, keep_velocities, layout)), "format": "csv",
+             "material": "alumina", "radius": RADIUS, "overlaps": "allow"}
+    # the domain of a one-sphere pour (top 0.1 above the box), as the bed has always been timed in
+    scene = parse_scene(scene_text(1, dt, lx, ly, particles=block), source=f"<bench bed {n}>",
+                        name=f"bed{n}")
+    # no start-up impact check: the bed is timed at the paper's step on purpose (a settled bed
+    # has no 3 m/s impacts; the check refuses that step for them)
+    return Simulation(scene, comm, dt=dt, check_impacts=False)
