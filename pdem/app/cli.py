@@ -1,6 +1,6 @@
 """The ``pdem`` command (``python -m pdem``): the argument parser, and the dispatch to the
 commands (``run``: :mod:`pdem.app.run`; ``params``, ``scenes``, ``scene``: :mod:`pdem.app.info`;
-``plot``, ``sweep``, ``study``: the modules of :data:`PLUGIN_COMMANDS`).
+``plot``, ``sweep``, ``study``, ``export``: the modules of :data:`PLUGIN_COMMANDS`).
 
 Exit status: see ``EXIT_STATUS_HELP``. Under MPI every rank runs this; only rank 0 prints, and
 an error on any rank ends every rank promptly.
@@ -25,6 +25,7 @@ PLUGIN_COMMANDS = {
     "plot": ("pdem.app.plot", "redraw kinetic_energy.png of one or more run folders (overlay)"),
     "sweep": ("pdem.app.sweep", "measure the speed-accuracy trade over stiffness reductions and time steps"),
     "study": ("pdem.app.study", "reproduce the paper's comparison (initial vs reduction 1)"),
+    "export": ("pdem.app.export", "write a frame of a run as a LAMMPS/LIGGGHTS data file or a CSV"),
 }
 
 
@@ -53,6 +54,11 @@ def _build_parser() -> argparse.ArgumentParser:
     g.add_argument("--steps", type=int, default=None, help="number of time steps to run")
     r.add_argument("--dt", type=float, default=None, help="time step [s], overrides the scene")
     r.add_argument("--no-frames", action="store_true", help="write diagnostics only")
+    r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="set",
+                   help="change the scene before it is validated (repeatable): a dotted key "
+                        "path and a TOML value, e.g. --set simulation.dt=2e-6 --set "
+                        "interactions.0.friction=0.3 --set 'contact.normal=\"linear\"'; the "
+                        "checkpoint stores the changed scene")
     r.add_argument("--restart", type=Path, default=None, metavar="CHECKPOINT",
                    help="continue from a checkpoint (DIR/checkpoint.h5) of this scene, bit for "
                         "bit, on any number of ranks: --steps N / --duration T more, or without "

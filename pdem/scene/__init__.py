@@ -8,23 +8,36 @@ The dataclasses (:mod:`pdem.scene.types`) are the contract between the parser an
 simulation: keep their field names and meanings.
 
 Modules: ``types`` (dataclasses, model names, numeric bounds), ``reader`` (typed, range-checked
-access to the TOML document), ``parse_physics`` / ``parse_bodies`` / ``parse_run`` (one parser
+access to the TOML document), ``overrides`` (``--set``), ``parse_physics`` / ``parse_bodies`` / ``parse_run`` (one parser
 per section), ``parse`` (``parse_scene``), ``load`` (embedded scenes, ``load_scene``,
 ``source_text``), ``writer`` (``dump_toml``, the one TOML writer).
 
 Public functions
 ----------------
-``load_scene(source) -> Scene``
+``load_scene(source, overrides=()) -> Scene``
     ``source`` is a path to a TOML file or the name of an embedded scene (``pdem/scene/embedded/NAME.toml``).
     An existing file wins over an embedded scene of the same name.
-``parse_scene(text, source="<string>", name="scene") -> Scene``
+``parse_scene(text, source="<string>", name="scene", overrides=()) -> Scene``
     The same from TOML text (``source`` is what error messages name).
+``overrides`` (``pdem run --set KEY=VALUE``, :mod:`pdem.scene.overrides`)
+    ``"KEY=VALUE"`` strings applied in order to the TOML document before it is validated, so
+    that the result is checked exactly as a file is. ``KEY`` is a dotted path: table keys by
+    name, array entries by zero-based index (``simulation.dt``, ``interactions.0.friction``,
+    ``materials.alumina.density``, ``simulation.gravity.2``); ``VALUE`` a TOML value
+    (``2e-6``, ``true``, ``"linear"``, ``[0, 0, -9.81]``). A missing key or table is created
+    (then checked as a file's would be); a top-level key that is not a section, an index past
+    the end of an array, a path through a plain value or an invalid TOML value is a
+    ``SceneError`` naming the ``--set`` item; an error of the changed scene ends with
+    ``(in the scene as changed by --set ...)``. ``Scene.overrides`` keeps the items.
 ``list_embedded_scenes() -> list[tuple[str, str]]``
     ``(name, description)`` of every embedded scene, sorted by name.
 ``embedded_scene_text(name) -> str``
     The TOML text of an embedded scene.
 ``source_text(scene) -> str``
-    The TOML text a scene was read from (its file or embedded scene); "" if unknown.
+    The TOML text a scene was read from (its file or embedded scene); "" if unknown. With
+    overrides, the changed document (``pdem.scene.writer.dump_toml``) headed by the
+    description and the ``--set`` items as comments: it parses to the same scene without
+    overrides (this is what a checkpoint stores).
 
 Scene file format (units SI)
 ----------------------------
@@ -76,7 +89,34 @@ Sections and keys ("required" = no default; every other key may be left out):
     generated: ``count`` >= 1, ``arrangement`` = ``"random"`` | ``"lattice"``, ``region`` =
     ``{ lo = [...], hi = [...] }`` inside the domain with lo < hi, ``seed`` >= 0 (default 0),
     ``velocity`` 3-vector for every particle of the block (default zero). Placement: see
-    :mod:`pdem.engine.generate`.
+    :mod:`pdem.engine.generate`. An explicit block may set ``overlaps = "allow"`` (below).
+``[[particles]]`` read from a file (a settled bed, another code's packing; readers in
+    :mod:`pdem.io.packing`, checks in :mod:`pdem.engine.packings`): ``file`` (required; a
+    relative path is relative to the scene file's folder, or to the working folder for an
+    embedded scene or scene text; must exist when the scene is read), ``format`` (required)
+    = ``"lammps-data"`` (a LAMMPS/LIGGGHTS data file, atom style sphere or granular, SI
+    units: Atoms ``id type diameter density x y z [nx ny nz]``, optional Velocities
+    ``id vx vy vz wx wy wz``) | ``"csv"`` (a header row naming the columns ``x, y, z``
+    (required), ``radius``, ``vx, vy, vz``, ``wx, wy, wz``, ``id``, ``type``) | ``"pdem"``
+    (a frame of a pdem run: the run folder or its particles.h5; ``step`` >= 0 picks a frame
+    by step, ``time`` >= 0 [s] the one nearest that time, at most one of them; default the
+    last frame). Exactly one of ``material`` = a material name (every particle of the file)
+    and ``types`` = an inline table of file type -> material name (``types = { 1 =
+    "alumina", 2 = "glass" }``; keys are integers >= 1 for LAMMPS atom types, >= 0 for a CSV
+    type column or a pdem frame's type, the source run's material index); every type in the
+    file must be mapped. ``radius`` > 0 [m]: only for a CSV without a radius column (and then
+    required); the other formats give every radius. ``overlaps`` = ``"error"`` (default) |
+    ``"allow"``. Particles keep the file's order (ascending id; CSV row order without an id
+    column) and get ids in declaration order as every block does. When the particles are
+    built, a density (LAMMPS) or a mass (pdem frame) must equal the mapped material's to 1e-6
+    relative (masses come from the materials), centres must lie strictly inside the domain,
+    radii, speeds and spins within the bounds below. A file block's materials count as
+    present for the ``[[interactions]]`` rule, each with itself too.
+    ``overlaps = "allow"`` (explicit and file blocks): the block's particles may overlap each
+    other, earlier blocks and walls (settled packings are in contact); a centre behind a plane
+    wall is still refused, and later blocks are still checked against (and placed around)
+    them. Without it, the first overlapping pair or touched wall is an error that names this
+    option.
 ``[[inlets]]`` (optional): pour insertion (see :mod:`pdem.engine.insertion`). ``material``, ``radius`` >
     0 [m], ``count`` >= 1 (particles to insert in total), ``rate`` > 0 [particles/s] and
     ``region = { lo = [...], hi = [...] }`` (inside the domain, lo < hi, at least one diameter
@@ -136,6 +176,7 @@ from pdem.scene.types import (
     Interaction,
     Wall,
     ParticleBlock,
+    ParticleFile,
     Inlet,
     OutputSettings,
     NeighborSettings,
@@ -150,6 +191,8 @@ from pdem.scene.types import (
     ROLLING_MODELS,
     WALL_KINDS,
     ARRANGEMENTS,
+    PACKING_FORMATS,
+    OVERLAP_POLICIES,
     DECOMPOSITION_AXES,
     MAX_LENGTH,
     MAX_SPEED,
@@ -175,6 +218,7 @@ __all__ = [
     "Interaction",
     "Wall",
     "ParticleBlock",
+    "ParticleFile",
     "Inlet",
     "OutputSettings",
     "NeighborSettings",
@@ -194,6 +238,8 @@ __all__ = [
     "ROLLING_MODELS",
     "WALL_KINDS",
     "ARRANGEMENTS",
+    "PACKING_FORMATS",
+    "OVERLAP_POLICIES",
     "DECOMPOSITION_AXES",
     "MAX_LENGTH",
     "MAX_SPEED",
