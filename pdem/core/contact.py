@@ -1,5 +1,9 @@
 """The contact kernels: one force law shared by particle-particle and particle-wall contacts.
 
+Longer than 500 lines because the law, its block staging and the block loops stay in one module:
+the loops inline ``contact_law``, and Numba's disk cache does not notice an inlined function of
+another module changing (a stale copy would keep running after an edit).
+
 Force on body *i* (paper Eq. 1-3), with n the unit normal pointing from the partner to i,
 delta_n the overlap, v = v_i - v_j - (R_i w_i + R_j w_j) x n the relative velocity of the contact
 points (lever arm = sphere radius, as LAMMPS and LIGGGHTS use), v_n = v . n, v_t = v - v_n n:

@@ -10,7 +10,7 @@ particles with R* = R_i and M* = m_i (``pdem.core.contact.contact_law``, evaluat
 
 A centre behind a plane has an overlap above its radius and would be thrown out by a force far
 beyond any real contact; such a state is never legitimate. Starts that would create it are
-refused (``check_regions_in_front``, and pdem.engine.generate for explicit particles), and a run whose
+refused (pdem.engine.generate: ``check_regions_in_front`` for regions, and explicit particles), and a run whose
 particle gets there (a step too coarse for its speed) is stopped by the simulation, which also
 stops a step that carries a centre across a rectangle (``rectangle_crossing``).
 """
@@ -185,7 +185,8 @@ def build_wall_list(pos, radius, n_owned, geom, skin, wall_hist):
 
 # ------------------------------------------------------------------ start-up and energy geometry
 
-def _fmt(v) -> str:
+def vector_text(v) -> str:
+    """A 3-vector as ``[x, y, z]`` with 6 significant digits (for messages)."""
     return "[" + ", ".join(f"{float(c):.6g}" for c in v) + "]"
 
 
@@ -195,47 +196,10 @@ def describe_wall(wall, index: int) -> str:
     label = f"walls[{index}]" + (f" ({wall.name!r})" if wall.name else "")
     if wall.kind == "plane":
         n = np.asarray(wall.normal, float)
-        return (f"{label}, a one-sided plane through {_fmt(wall.point)} with normal "
-                f"{_fmt(n / np.linalg.norm(n))} (particles belong on the side it points to)")
-    return (f"{label}, a rectangle with corner {_fmt(wall.corner)}, edge1 {_fmt(wall.edge1)}, "
-            f"edge2 {_fmt(wall.edge2)}")
-
-
-def check_regions_in_front(scene) -> None:
-    """Refuse (SceneError) a generated ``[[particles]]`` block or an ``[[inlets]]`` entry whose
-    region crosses a plane wall or lies behind it.
-
-    A plane is one-sided (module docstring): a centre behind it has overlap R - d > R, so the
-    first force step throws the particle out with a force of the order of the stiffness times
-    more than a radius. A region is in front of plane (p, n) when every corner c has
-    (c - p) . n >= 0; then every centre placed in the region shrunk by the radius (how blocks
-    and inlets place them) keeps a distance >= R from the plane, since shrinking by R per axis
-    raises the distance by R (|n_x| + |n_y| + |n_z|) >= R."""
-    from pdem.scene import SceneError
-    regions = [(f"particles[{b}]", blk.region_lo, blk.region_hi)
-               for b, blk in enumerate(scene.particles) if blk.region_lo is not None]
-    regions += [(f"inlets[{k}]", inl.region_lo, inl.region_hi)
-                for k, inl in enumerate(scene.inlets)]
-    for label, lo, hi in regions:
-        lo = np.asarray(lo, float)
-        hi = np.asarray(hi, float)
-        corners = np.array([[(lo, hi)[(k >> a) & 1][a] for a in range(3)] for k in range(8)])
-        extent = float(np.max(hi - lo))
-        for w, wall in enumerate(scene.walls):
-            if wall.kind != "plane":
-                continue
-            n = np.asarray(wall.normal, float)
-            n = n / np.linalg.norm(n)
-            d = (corners - np.asarray(wall.point, float)) @ n
-            # rounding of a corner exactly on the plane (d = 0 is allowed) must not refuse it
-            if d.min() < -1e-12 * max(extent, 1.0):
-                c = corners[int(np.argmin(d))]
-                where = "lies behind" if d.max() <= 0 else "crosses"
-                raise SceneError(
-                    f"{scene.source}: {label}.region = {{ lo = {_fmt(lo)}, hi = {_fmt(hi)} }} "
-                    f"{where} {describe_wall(wall, w)}: its corner {_fmt(c)} is {-d.min():.6g} m "
-                    "behind the plane; a particle placed there would start with an overlap "
-                    "larger than its radius; keep the region on the particle side of the wall")
+        return (f"{label}, a one-sided plane through {vector_text(wall.point)} with normal "
+                f"{vector_text(n / np.linalg.norm(n))} (particles belong on the side it points to)")
+    return (f"{label}, a rectangle with corner {vector_text(wall.corner)}, edge1 {vector_text(wall.edge1)}, "
+            f"edge2 {vector_text(wall.edge2)}")
 
 
 def lowest_centre_level(walls: "WallSet", up, domain_lo, domain_hi, radius: float) -> float:

@@ -42,7 +42,7 @@ Checks (all raise ``SceneError``, naming the scene file): no two initial particl
 placed before them), no particle overlaps a wall (plane: signed distance from the plane,
 along its normal, < radius; rectangle: distance to the closest point of the plate < radius),
 and no generated block's region crosses or lies behind a plane wall
-(``pdem.core.walls.check_regions_in_front``; planes are one-sided). A block with ``overlaps =
+(:func:`check_regions_in_front`; planes are one-sided). A block with ``overlaps =
 "allow"`` (explicit or file) is exempt from the overlap and wall-contact checks, not from the
 behind-a-plane one; later blocks are still checked against its particles.
 """
@@ -54,7 +54,7 @@ import numpy as np
 from numba import njit
 
 from pdem.scene import ParticleBlock, Scene, SceneError
-from pdem.core.walls import check_regions_in_front, describe_wall
+from pdem.core.walls import describe_wall, vector_text as _vec_text
 from pdem.engine.packings import load_file_blocks
 
 MAX_TRIES = 10_000             # consecutive rejected candidates before a random block gives up
@@ -385,3 +385,39 @@ def build_particles(scene: Scene) -> dict:
         "material": mat,
         "gid": np.arange(n, dtype=np.int64),
     }
+
+
+def check_regions_in_front(scene) -> None:
+    """Refuse (SceneError) a generated ``[[particles]]`` block or an ``[[inlets]]`` entry whose
+    region crosses a plane wall or lies behind it.
+
+    A plane is one-sided (module docstring): a centre behind it has overlap R - d > R, so the
+    first force step throws the particle out with a force of the order of the stiffness times
+    more than a radius. A region is in front of plane (p, n) when every corner c has
+    (c - p) . n >= 0; then every centre placed in the region shrunk by the radius (how blocks
+    and inlets place them) keeps a distance >= R from the plane, since shrinking by R per axis
+    raises the distance by R (|n_x| + |n_y| + |n_z|) >= R."""
+    regions = [(f"particles[{b}]", blk.region_lo, blk.region_hi)
+               for b, blk in enumerate(scene.particles) if blk.region_lo is not None]
+    regions += [(f"inlets[{k}]", inl.region_lo, inl.region_hi)
+                for k, inl in enumerate(scene.inlets)]
+    for label, lo, hi in regions:
+        lo = np.asarray(lo, float)
+        hi = np.asarray(hi, float)
+        corners = np.array([[(lo, hi)[(k >> a) & 1][a] for a in range(3)] for k in range(8)])
+        extent = float(np.max(hi - lo))
+        for w, wall in enumerate(scene.walls):
+            if wall.kind != "plane":
+                continue
+            n = np.asarray(wall.normal, float)
+            n = n / np.linalg.norm(n)
+            d = (corners - np.asarray(wall.point, float)) @ n
+            # rounding of a corner exactly on the plane (d = 0 is allowed) must not refuse it
+            if d.min() < -1e-12 * max(extent, 1.0):
+                c = corners[int(np.argmin(d))]
+                where = "lies behind" if d.max() <= 0 else "crosses"
+                raise SceneError(
+                    f"{scene.source}: {label}.region = {{ lo = {_vec_text(lo)}, hi = {_vec_text(hi)} }} "
+                    f"{where} {describe_wall(wall, w)}: its corner {_vec_text(c)} is {-d.min():.6g} m "
+                    "behind the plane; a particle placed there would start with an overlap "
+                    "larger than its radius; keep the region on the particle side of the wall")

@@ -1,8 +1,7 @@
 """Simulation: owns the order of one time step and the state of the particles on this rank.
 
 One step (velocity Verlet, pdem.core.integrate):
-1. half kick + drift of the owned rows (also yields the largest displacement since the last
-   neighbour-list build);
+1. half kick + drift of the owned rows (also yields the largest displacement since the last build);
 2. one small reduction: rebuild needed? (max displacement > skin/2), worst overlap, NaN seen,
    a particle gone through a wall (its centre found behind a plane, or a step across a
    rectangle, tested on rebuild steps: ``Monitor.note_rectangle_crossing``);
@@ -16,10 +15,9 @@ One step (velocity Verlet, pdem.core.integrate):
 
 The stability checks live in pdem.engine.monitor (``sim.monitor``), the state by id (frames,
 checkpoints, restart installation) in pdem.engine.state, the run loop in pdem.engine.driver.
-The slabs, ghosts and migration come from ``decomposition`` (a SlabDecomposition over the
-communicator the Simulation is given); pour insertion asks the same layout which rank owns a new
-particle, and the run command (pdem.app.cli) builds the communicator and reports the
-decomposition's errors. pdem never imports mpi4py.
+Slabs, ghosts and migration come from ``decomposition`` (a SlabDecomposition over the given
+communicator; insertion asks its layout which rank owns a new particle; the app builds the
+communicator). pdem never imports mpi4py.
 """
 from __future__ import annotations
 
@@ -32,14 +30,14 @@ from decomposition import SelfComm, SlabDecomposition, SlabLayout, uniform_cuts
 
 from pdem.core.contact import pair_forces
 from pdem.core.forces import accumulate_forces, wall_forces
-from pdem.engine.generate import build_particles
+from pdem.engine.generate import build_particles, check_regions_in_front
 from pdem.engine.monitor import Monitor, report_lost_particles
 from pdem.engine.state import (gather_frame, global_state, restart_arrays, restart_metadata,
                                restore_springs)
 from pdem.core.integrate import gravity_potential, kick, kick_drift, kinetic_energy_stats
 from pdem.core.neighbor import (build_adjacency, build_pair_list, count_history_per_particle,
                        restore_history, store_history)
-from pdem.core.walls import build_wall_list, check_regions_in_front
+from pdem.core.walls import build_wall_list
 from pdem.model import Model
 
 DIAGNOSTIC_COLUMNS = ["step", "time", "particles", "contacts", "wall_contacts",
