@@ -111,6 +111,19 @@ PV_SCRIPT = textwrap.dedent('''
 
 
 def run_pvpython(args: list, timeout: float = 300) -> subprocess.CompletedProcess:
+    """:func:`_run_pvpython_once`, once more on a fresh Xvfb when ParaView aborted while creating
+    its X render window (``vtkXOpenGLRenderWindow::CreateAWindow`` in the trace): on a loaded
+    machine the window occasionally cannot be created (seen in 2 of 6 runs during a full suite
+    beside other jobs). That is a failure of the display, not of reading the run's files, whose
+    crashes have the readers in their trace; any other failure is returned as it is, and the
+    second attempt must pass the same checks."""
+    proc = _run_pvpython_once(args, timeout)
+    if proc.returncode != 0 and "CreateAWindow" in proc.stdout + proc.stderr:
+        proc = _run_pvpython_once(args, timeout)
+    return proc
+
+
+def _run_pvpython_once(args: list, timeout: float) -> subprocess.CompletedProcess:
     """pvpython on a display of its own: DISPLAY when set, else an Xvfb started here that
     picks a free display number itself (-displayfd) and takes no authority file, so that
     neither a concurrent X server nor a temporary Xauthority (xvfb-run's) can leave ParaView
