@@ -1,29 +1,34 @@
-"""Small helpers shared by the pdem output writers (atomic writes, field checks)."""
+"""Small helpers shared by the pdem output writers (atomic writes, the writers' context-manager
+base, field checks)."""
 
 from __future__ import annotations
 
 import os
 import tempfile
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 
 
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` atomically.
+@contextmanager
+def atomic_replace(path: Path, fsync: bool = False):
+    """Write ``path`` atomically: yield a temporary path (str) for the caller to write.
 
-    The text goes to a temporary file in the same directory, is flushed and
-    fsync'ed, and then moved over ``path`` with :func:`os.replace`, so a reader
-    (e.g. ParaView polling the index file) sees either the old or the new file,
-    never a partially written one.
+    The temporary file is created empty in the same directory as ``path`` (so that the rename
+    stays on one file system). When the ``with`` body ends normally it is, with ``fsync=True``
+    first synced to disk, moved over ``path`` with :func:`os.replace`, so a reader (e.g. ParaView
+    polling an index file) sees either the old or the new file, never a partially written one.
+    If the body or the rename raises, the temporary file is removed and the exception propagates.
     """
     path = Path(path)
     fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", suffix=".tmp", dir=path.parent)
+    os.close(fd)
     try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
+        yield tmp
+        if fsync:
+            with open(tmp, "rb") as fh:
+                os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:
         try:
@@ -31,6 +36,29 @@ def atomic_write_text(path: Path, text: str) -> None:
         except FileNotFoundError:
             pass
         raise
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write ``text`` (UTF-8, ``\\n`` line ends) to ``path`` atomically and synced to disk
+    (:func:`atomic_replace`)."""
+    with atomic_replace(path, fsync=True) as tmp:
+        with open(tmp, "w", encoding="utf-8", newline="\n") as fh:
+            fh.write(text)
+
+
+class Writer:
+    """Context-manager protocol of the output writers: ``with Writer(...) as w:`` calls
+    :meth:`close` on leaving, exception or not, and never suppresses the exception."""
+
+    def close(self) -> None:
+        """No-op: a writer that closes its files after every frame holds nothing open."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
 
 
 def check_fields(fields: dict) -> tuple[int, dict[str, np.ndarray]]:

@@ -45,11 +45,12 @@ import dataclasses
 import hashlib
 import json
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from pdem.io._common import atomic_replace
 
 __all__ = ["LAYOUT_VERSION", "FORMAT_NAME", "CheckpointError", "Checkpoint", "write_checkpoint",
            "read_checkpoint", "resolved_scene", "physics_digest", "scene_differences",
@@ -195,9 +196,7 @@ def write_checkpoint(path: Path, state: dict, *, scene_toml: str, scene_resolved
     datasets["scene/resolved"] = np.frombuffer(resolved_text.encode("utf-8"), np.uint8)
     digest = _digest(datasets, scalars)
 
-    fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_replace(path, fsync=True) as tmp:
         with h5py.File(tmp, "w") as h5:
             h5.attrs["format"] = FORMAT_NAME
             for k in ("layout_version", "pdem_version", "ranks"):
@@ -225,15 +224,6 @@ def write_checkpoint(path: Path, state: dict, *, scene_toml: str, scene_resolved
                 h5["scene"].attrs[k.replace("scene_", "")] = scalars[k]
             h5.attrs["digest"] = digest
             h5.flush()
-        with open(tmp, "rb") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
     try:  # make the rename itself durable
         dfd = os.open(path.parent, os.O_RDONLY)
         try:

@@ -18,7 +18,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from pdem.io._common import atomic_write_text
+from pdem.io._common import Writer, atomic_write_text
 
 __all__ = ["DiagnosticsLog", "read_diagnostics", "format_value"]
 
@@ -47,7 +47,7 @@ def _row_step(row: list[str], step_idx: int) -> float:
         return math.nan
 
 
-class DiagnosticsLog:
+class DiagnosticsLog(Writer):
     """Append-only CSV log with a fixed set of columns, flushed after every row.
 
     Parameters
@@ -136,13 +136,6 @@ class DiagnosticsLog:
         """Close the file (idempotent)."""
         if not self._fh.closed:
             self._fh.close()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
-        return False
 
 
 def read_diagnostics(path: Path) -> dict[str, np.ndarray]:

@@ -15,9 +15,7 @@ rectangle walls as polygon cells with a ``wall_index`` cell array.
 
 from __future__ import annotations
 
-import os
 import re
-import tempfile
 import warnings
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -25,7 +23,7 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from pdem.io._common import atomic_write_text, check_fields
+from pdem.io._common import Writer, atomic_replace, atomic_write_text, check_fields
 
 __all__ = [
     "VtuParticleWriter",
@@ -48,17 +46,8 @@ def _meshio():
 def _atomic_meshio_write(path: Path, mesh) -> None:
     """Write a meshio mesh to ``path`` (VTU) through a temporary file and :func:`os.replace`."""
     meshio = _meshio()
-    fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_replace(path) as tmp:
         meshio.write(tmp, mesh, file_format="vtu")
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
 
 
 def read_pvd(path: Path) -> list[tuple[float, str]]:
@@ -67,7 +56,7 @@ def read_pvd(path: Path) -> list[tuple[float, str]]:
     return [(float(ds.get("timestep")), ds.get("file")) for ds in root.iter("DataSet")]
 
 
-class VtuParticleWriter:
+class VtuParticleWriter(Writer):
     """Write one VTU file per frame plus a ``.pvd`` time index (ParaView Collection).
 
     Parameters
@@ -135,16 +124,6 @@ class VtuParticleWriter:
         self._entries = [e for e in self._entries if e[1] != path.name]
         self._entries.append((time, path.name))
         self._write_index()
-
-    def close(self) -> None:
-        """No-op (each file is complete after every frame)."""
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
-        return False
 
     def _write_index(self) -> None:
         lines = [

@@ -44,7 +44,7 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from pdem.io._common import atomic_write_text, check_fields, open_h5
+from pdem.io._common import Writer, atomic_write_text, check_fields, open_h5
 
 __all__ = ["XdmfParticleWriter", "xdmf_number_type", "EMPTY_FRAME_TREATMENT", "list_frames"]
 
@@ -116,7 +116,7 @@ def list_frames(source) -> list[dict]:
     return out
 
 
-class XdmfParticleWriter:
+class XdmfParticleWriter(Writer):
     """Write particle frames to ``<basename>.h5`` plus an XDMF 3 temporal index ``<basename>.xmf``.
 
     Parameters
@@ -204,16 +204,6 @@ class XdmfParticleWriter:
         self._frames.append(info)
         self._frames.sort(key=lambda f: f["step"])  # the index in step order, as list_frames
         self._write_index()
-
-    def close(self) -> None:
-        """No-op (files are closed after every frame); present for symmetry with other writers."""
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
-        return False
 
     # ----------------------------------------------------------------- private
     def _load_existing(self, t_cut: float) -> None:
