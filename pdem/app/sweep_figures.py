@@ -42,6 +42,34 @@ def _figure(width: float, height: float):
     return fig
 
 
+def _axes(width: float, height: float):
+    """A figure of ``width`` x ``height`` inches with one axes: ``(fig, ax)``."""
+    fig = _figure(width, height)
+    return fig, fig.add_subplot(1, 1, 1)
+
+
+def _save(fig, path: Path) -> bool:
+    fig.tight_layout()
+    fig.savefig(str(path), dpi=120)
+    return True
+
+
+def _finish(fig, ax, path: Path, *, log: str, xlabel: str, ylabel: str, title: str,
+            legend_size: int = 8) -> bool:
+    """Log scale on the axes named in ``log`` ("x", "y" or "xy"), labels, title, grid and
+    legend, legible log ticks, then save ``fig`` as ``path`` (PNG, 120 dpi)."""
+    for name in log:
+        getattr(ax, f"set_{name}scale")("log")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=legend_size)
+    for name in log:
+        legible_log_axis(getattr(ax, f"{name}axis"))
+    return _save(fig, path)
+
+
 def _plain(value, _pos=None) -> str:
     return f"{value:g}"
 
@@ -70,19 +98,17 @@ def _run(rows):
 def plot(rows: list, path: Path) -> bool:
     """``sweep.png``: scene wall time (or steps per simulated second) against the restitution
     error, one marker per reduction, the Pareto front dashed."""
-    fig = _figure(7.5, 5.0)
-    ax = fig.add_subplot(1, 1, 1)
+    fig, ax = _axes(7.5, 5.0)
     floor = 1e-5
     timed = any(not is_nan(r["wall_seconds"]) for r in rows)
     rows = [dict(r, _cost=(r["wall_seconds"] if timed else 1.0 / r["dt"])) for r in rows]
     ok = [r for r in rows if r["stable"] and not is_nan(r["_cost"])
           and not is_nan(r["restitution_error"])]
     top = max([max(r["restitution_error"], floor) for r in ok] + [1e-2]) * 3
-    markers = "osD^v<>p*h"
     for k, red in enumerate(sorted({r["reduction"] for r in rows})):
         sel = [r for r in ok if r["reduction"] == red]
         ax.scatter([r["_cost"] for r in sel], [max(r["restitution_error"], floor) for r in sel],
-                   marker=markers[k % len(markers)], label=f"reduction {red:g}", zorder=3)
+                   marker=MARKERS[k % len(MARKERS)], label=f"reduction {red:g}", zorder=3)
         for r in sel:
             ax.annotate(f"{r['dt_fraction']:.2g} t_R", (r["_cost"],
                         max(r["restitution_error"], floor)), textcoords="offset points",
@@ -103,19 +129,11 @@ def plot(rows: list, path: Path) -> bool:
         fx = [pts[i][0] for i in front]
         fy = [pts[i][1] for i in front]
         ax.step(fx, fy, where="post", color="k", lw=1, ls="--", label="Pareto front", zorder=2)
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel("cost: wall time of the scene run [s]" if timed
-                  else "cost: steps per simulated second (scene not run)")
-    ax.set_ylabel("restitution error (worst of pp / pw impacts)")
-    ax.set_title("pdem sweep: cost against error")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
-    legible_log_axis(ax.xaxis)
-    legible_log_axis(ax.yaxis)
-    fig.tight_layout()
-    fig.savefig(str(path), dpi=120)
-    return True
+    return _finish(fig, ax, path, log="xy",
+                   xlabel=("cost: wall time of the scene run [s]" if timed
+                           else "cost: steps per simulated second (scene not run)"),
+                   ylabel="restitution error (worst of pp / pw impacts)",
+                   title="pdem sweep: cost against error")
 
 
 def plot_angle(rows: list, path: Path) -> bool:
@@ -124,8 +142,7 @@ def plot_angle(rows: list, path: Path) -> bool:
            and not is_nan(r.get("wall_seconds_mean"))]
     if not sel:
         return False
-    fig = _figure(7.5, 5.0)
-    ax = fig.add_subplot(1, 1, 1)
+    fig, ax = _axes(7.5, 5.0)
     for k, red in enumerate(sorted({r["reduction"] for r in sel})):
         sub = [r for r in sel if r["reduction"] == red]
         err = [0.0 if is_nan(r["angle_of_repose_ci95"]) else r["angle_of_repose_ci95"] for r in sub]
@@ -135,16 +152,10 @@ def plot_angle(rows: list, path: Path) -> bool:
             ax.annotate(f"{r['dt_fraction']:.2g} t_R", (r["wall_seconds_mean"],
                         r["angle_of_repose_mean"]), textcoords="offset points", xytext=(5, 5),
                         fontsize=7)
-    ax.set_xscale("log")
-    ax.set_xlabel("wall time of one member [s] (mean over the seeds)")
-    ax.set_ylabel("angle of repose [deg] (mean, 95 % t-interval over the seeds)")
-    ax.set_title(f"angle of repose against cost ({sel[0]['seeds']} seed(s) per setting)")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
-    legible_log_axis(ax.xaxis)
-    fig.tight_layout()
-    fig.savefig(str(path), dpi=120)
-    return True
+    return _finish(fig, ax, path, log="x",
+                   xlabel="wall time of one member [s] (mean over the seeds)",
+                   ylabel="angle of repose [deg] (mean, 95 % t-interval over the seeds)",
+                   title=f"angle of repose against cost ({sel[0]['seeds']} seed(s) per setting)")
 
 
 def plot_pareto(rows: list, path: Path) -> bool:
@@ -153,8 +164,7 @@ def plot_pareto(rows: list, path: Path) -> bool:
            and not is_nan(r.get("wall_seconds_mean")) and r["stable"]]
     if not sel:
         return False
-    fig = _figure(7.5, 5.0)
-    ax = fig.add_subplot(1, 1, 1)
+    fig, ax = _axes(7.5, 5.0)
     pts = [(r["wall_seconds_mean"], abs(r["angle_difference"])) for r in sel]
     err = [0.0 if is_nan(r["angle_difference_ci95"]) else r["angle_difference_ci95"] for r in sel]
     ax.errorbar([p[0] for p in pts], [p[1] for p in pts], yerr=err, fmt="o", capsize=4,
@@ -169,22 +179,14 @@ def plot_pareto(rows: list, path: Path) -> bool:
     if mdd:
         ax.axhline(max(mdd), color="tab:red", lw=0.8, ls=":",
                    label=f"detectable with 80 % power: {max(mdd):.2g} deg")
-    ax.set_xscale("log")
-    ax.set_xlabel("wall time of one member [s]")
-    ax.set_ylabel("|angle of repose - reference| [deg]")
-    ax.set_title("cost against accuracy of the pile")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
-    legible_log_axis(ax.xaxis)
-    fig.tight_layout()
-    fig.savefig(str(path), dpi=120)
-    return True
+    return _finish(fig, ax, path, log="x", xlabel="wall time of one member [s]",
+                   ylabel="|angle of repose - reference| [deg]",
+                   title="cost against accuracy of the pile")
 
 
 def plot_kinetic_energy(rows: list, path: Path) -> bool:
     """``kinetic_energy.png`` (see the module docstring); False without any diagnostics."""
-    fig = _figure(8.0, 5.0)
-    ax = fig.add_subplot(1, 1, 1)
+    fig, ax = _axes(8.0, 5.0)
     drawn = False
     for k, r in enumerate(_run(rows)):
         series = []
@@ -205,16 +207,10 @@ def plot_kinetic_energy(rows: list, path: Path) -> bool:
         drawn = True
     if not drawn:
         return False
-    ax.set_yscale("log")
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel("largest particle kinetic energy [J]")
-    ax.set_title("maximum kinetic energy (line: median over the seeds; band: min to max)")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7)
-    legible_log_axis(ax.yaxis)
-    fig.tight_layout()
-    fig.savefig(str(path), dpi=120)
-    return True
+    return _finish(fig, ax, path, log="y", xlabel="time [s]",
+                   ylabel="largest particle kinetic energy [J]",
+                   title="maximum kinetic energy (line: median over the seeds; band: min to max)",
+                   legend_size=7)
 
 
 def plot_piles(rows: list, scene, path: Path) -> bool:
@@ -252,6 +248,4 @@ def plot_piles(rows: list, scene, path: Path) -> bool:
         ax.set_title(f"{_label(r)}, seed 0: t = {fr['time']:.3g} s"
                      + ("" if is_nan(angle) else f", mean angle {angle:.1f} deg"), fontsize=8)
         ax.tick_params(labelsize=7)
-    fig.tight_layout()
-    fig.savefig(str(path), dpi=120)
-    return True
+    return _save(fig, path)
