@@ -96,11 +96,12 @@ def _grid_insert(i, pos, head, nxt, origin, inv_cell, mask):
 
 
 @njit(cache=True)
-def _first_overlap(x, y, z, r, pos, rad, head, nxt, origin, inv_cell, mask):
-    """Id of a particle in the grid overlapping sphere (x, y, z, r); -1 if none.
+def _overlapping(x, y, z, r, pos, rad, head, nxt, origin, inv_cell, mask, any_one):
+    """Id of a particle in the grid overlapping sphere (x, y, z, r) [m]; -1 if none.
 
-    Returns the smallest id among the overlapping particles, so that error messages do not
-    depend on the hash layout.
+    Overlap: |x_j - x| < r_j + r. With ``any_one`` the first one met is returned (early exit,
+    for a yes/no test); else the smallest id among the overlapping particles, so that error
+    messages do not depend on the hash layout.
     """
     ix = _cell_of(x, origin[0], inv_cell)
     iy = _cell_of(y, origin[1], inv_cell)
@@ -116,31 +117,12 @@ def _first_overlap(x, y, z, r, pos, rad, head, nxt, origin, inv_cell, mask):
                     ez = pos[j, 2] - z
                     s = rad[j] + r
                     if ex * ex + ey * ey + ez * ez < s * s:
+                        if any_one:
+                            return j
                         if best < 0 or j < best:
                             best = j
                     j = nxt[j]
     return best
-
-
-@njit(cache=True)
-def _overlaps_any(x, y, z, r, pos, rad, head, nxt, origin, inv_cell, mask):
-    """True if sphere (x, y, z, r) overlaps any particle in the grid (early exit)."""
-    ix = _cell_of(x, origin[0], inv_cell)
-    iy = _cell_of(y, origin[1], inv_cell)
-    iz = _cell_of(z, origin[2], inv_cell)
-    for dx in range(-1, 2):
-        for dy in range(-1, 2):
-            for dz in range(-1, 2):
-                j = head[_bucket(ix + dx, iy + dy, iz + dz, mask)]
-                while j >= 0:
-                    ex = pos[j, 0] - x
-                    ey = pos[j, 1] - y
-                    ez = pos[j, 2] - z
-                    s = rad[j] + r
-                    if ex * ex + ey * ey + ez * ez < s * s:
-                        return True
-                    j = nxt[j]
-    return False
 
 
 @njit(cache=True)
@@ -150,8 +132,8 @@ def _insert_checked(start, end, pos, rad, head, nxt, origin, inv_cell, mask):
     Returns (i, j): the first row i that overlaps an earlier row j, or (-1, -1).
     """
     for i in range(start, end):
-        j = _first_overlap(pos[i, 0], pos[i, 1], pos[i, 2], rad[i], pos, rad, head, nxt,
-                           origin, inv_cell, mask)
+        j = _overlapping(pos[i, 0], pos[i, 1], pos[i, 2], rad[i], pos, rad, head, nxt,
+                         origin, inv_cell, mask, False)
         if j >= 0:
             return i, j
         _grid_insert(i, pos, head, nxt, origin, inv_cell, mask)
@@ -181,7 +163,7 @@ def _rsa_consume(cand, n_placed, end, r, pos, rad, head, nxt, origin, inv_cell, 
         x = cand[k, 0]
         y = cand[k, 1]
         z = cand[k, 2]
-        if _overlaps_any(x, y, z, r, pos, rad, head, nxt, origin, inv_cell, mask):
+        if _overlapping(x, y, z, r, pos, rad, head, nxt, origin, inv_cell, mask, True) >= 0:
             fails += 1
             if fails >= max_tries:
                 return n_placed, fails, 2
