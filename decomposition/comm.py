@@ -61,6 +61,16 @@ def _peers_sorted(peers) -> list[int]:
     return sorted(int(p) for p in peers)
 
 
+def _as_bytes(a: np.ndarray) -> np.ndarray:
+    """The bytes of ``a`` as a flat uint8 array (a view when ``a`` is already C-contiguous)."""
+    return np.ascontiguousarray(a).reshape(-1).view(np.uint8)
+
+
+def _check_same_peers(what: str, sends: dict, recvs: dict) -> None:
+    if set(sends) != set(recvs):
+        raise ValueError(f"{what} needs the same peers in sends and recvs")
+
+
 class SelfComm:
     """Communicator of a single rank; needs no MPI.
 
@@ -148,7 +158,7 @@ class SelfComm:
         for p in _peers_sorted(sends):
             if p != 0:
                 raise ValueError(f"SelfComm cannot exchange with rank {p}")
-            raw = np.ascontiguousarray(sends[p]).reshape(-1).view(np.uint8)
+            raw = _as_bytes(sends[p])
             out[p] = _bytes_to_array(raw.copy(), recv_dtype, recv_trailing_shape)
         return out
 
@@ -160,12 +170,11 @@ class SelfComm:
         ``sends[p]`` and ``recvs[p]`` must be C-contiguous; ``recvs[p]`` must
         have exactly the byte size of the message that ``p`` sends.
         """
-        if set(sends) != set(recvs):
-            raise ValueError("exchange_into needs the same peers in sends and recvs")
+        _check_same_peers("exchange_into", sends, recvs)
         for p in sends:
             if p != 0:
                 raise ValueError(f"SelfComm cannot exchange with rank {p}")
-            src = np.ascontiguousarray(sends[p]).reshape(-1).view(np.uint8)
+            src = _as_bytes(sends[p])
             dst = recvs[p].reshape(-1).view(np.uint8)
             dst[...] = src
 
@@ -317,7 +326,7 @@ class MpiComm:
         """
         MPI = self._MPI
         peers = _peers_sorted(sends)
-        bufs = [np.ascontiguousarray(sends[p]).reshape(-1).view(np.uint8) for p in peers]
+        bufs = [_as_bytes(sends[p]) for p in peers]
         reqs = [self.comm.Isend([b, MPI.BYTE], dest=p, tag=tag) for p, b in zip(peers, bufs)]
         out = {}
         status = MPI.Status()
@@ -339,8 +348,7 @@ class MpiComm:
         C-contiguous.
         """
         MPI = self._MPI
-        if set(sends) != set(recvs):
-            raise ValueError("exchange_into needs the same peers in sends and recvs")
+        _check_same_peers("exchange_into", sends, recvs)
         reqs = []
         for p in recvs:
             reqs.append(self.comm.Irecv([recvs[p], MPI.BYTE], source=p, tag=tag))
@@ -355,8 +363,7 @@ class MpiComm:
         ``Send_init``, then ``Startall`` + ``Waitall`` per call): the per-step ghost refresh
         skips building the requests each time. ``close()`` frees them."""
         MPI = self._MPI
-        if set(sends) != set(recvs):
-            raise ValueError("persistent_exchange needs the same peers in sends and recvs")
+        _check_same_peers("persistent_exchange", sends, recvs)
         reqs = [self.comm.Recv_init([recvs[p], MPI.BYTE], source=p, tag=tag) for p in recvs]
         reqs += [self.comm.Send_init([sends[p], MPI.BYTE], dest=p, tag=tag) for p in sends]
 
