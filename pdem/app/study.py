@@ -1,53 +1,62 @@
-"""``python -m pdem study paper``: reproduce the paper's comparison and measure what it did not.
+"""``python -m pdem study paper``: the paper's question, what a softer and faster contact changes
+in the pile, measured against the seed-to-seed scatter.
 
-The reference study (Gemeli, Casarin & Trentin 2023) runs the sandpile twice, "initial" (real
-moduli, dt = 1e-6 s) and "reduction 1" (E and G / 10, dt = 1e-5 s), and judges them by the
-curve of the largest particle kinetic energy (its Figure 2) and by snapshots at 0.5, 1.0 and
-5.0 s. This command runs three cases, each as its own ``pdem run`` subprocess
-(``[mpiexec -n N] python -m pdem run SCENE --out DIR/<case> [--duration T] [--dt DT]``, the
-``mpiexec`` next to ``sys.executable``):
+The reference study (Gemeli, Casarin & Trentin 2023) runs the sandpile once as "initial" (real
+moduli, dt = 1e-6 s) and once as "reduction 1" (E and G / 10, dt = 1e-5 s) and compares them by
+eye. This command runs every case ``--seeds N`` times on the sweep's member machinery
+(:mod:`pdem.app.sweep_members`: member k is the scene with every inlet's and generated block's
+seed + k, a ``pdem run`` subprocess, ``mpiexec -n M`` with ``--ranks M``, in
+``OUT/runs/<case>/seed<k>``, or ``DIR/seed<k>`` with ``--adopt CASE=DIR``) and sets every
+difference against the scatter (:mod:`pdem.analysis.statistics`). The cases, on ``--scene``
+(default ``sandpile-full``, whose file holds the real moduli; E and G of every material are
+divided by R, replacing the scene's ``contact.stiffness_reduction``):
 
-==================  ===============  ======================================================
-case                scene            what
-==================  ===============  ======================================================
-initial             sandpile-full    real moduli, the scene's dt (1e-6 s, the paper's)
-reduction1          sandpile         E/10, the scene's dt (5e-6 s: the paper's 1e-5 s is
-                                     unstable in this scene, see
-                                     pdem/scene/embedded/sandpile.toml)
-reduction1-paper-dt sandpile         E/10 at the paper's dt = 1e-5 s (``--dt 1e-5``)
-==================  ===============  ======================================================
+===================  =====  ==============================================================
+case                 R      dt
+===================  =====  ==============================================================
+initial              1      1e-6 s, the paper's
+reduction1-paper-dt  10     1e-5 s, the paper's: pdem's start-up check refuses it, so it is
+                            not run unless ``--force``; the report gives what it does to an
+                            impact (the sweep's micro-benchmarks, pdem.app.sweep_impacts) and
+                            the refusal
+reduction1           10     the largest accepted step (below)
+reduction2           100    the largest accepted step
+===================  =====  ==============================================================
 
-and writes a report folder ``DIR``:
+The largest accepted step at reduction R (:func:`accepted_step`): the start-up check
+(pdem.engine.startcheck) is asked about the paper's reduction-1 step at the same fraction of the
+Rayleigh time, 1e-5 s x sqrt(R / 10) (t_Rayleigh grows as sqrt(R)); where it refuses, its
+bisection gives the largest step below at which every contact pair passes; that step rounded
+down to one significant digit (further down while the check refuses it) is the case's step. On
+sandpile-full: 5.33e-6 s -> 5e-6 s at R = 10 (the step of the embedded ``sandpile``) and
+1.33e-5 s -> 1e-5 s at R = 100. ``--cases KEY=DT`` gives a case another step; any case whose
+step the check refuses is treated as the paper's step is.
 
-* ``report.md``: setup, stability (was the paper's dt stable, and if not when and why it was
-  stopped), wall time and speed-up, maximum kinetic energy numbers, snapshots, angle of repose
-  per case and its difference from "initial", and what the paper did not have;
-* ``max_kinetic_energy.png``: all cases on one chart (the paper's Figure 2, plus total KE);
-* ``snapshot_t0.50.png`` etc. (the snapshot times within the simulated duration) and
-  ``snapshot_final.png`` (the last frame of every case, with the measured free surface and the
-  fitted flanks drawn): side views (x-z) with every sphere drawn to scale, coloured by speed;
-* ``study.json`` (every number) and ``study.csv`` (one row per case);
-* ``<case>/``: the run folder (diagnostics.csv, particles.h5/.xmf, ...), ``run.log`` (the
-  run's output) and ``pile-<compartment>.json`` (:mod:`pdem.analysis.pile` measurement).
+Members run in rounds, seed 0 of every case, then seed 1 of every case ..., so that every case
+has a number before the next seed starts; the report is rewritten after every round. Resuming
+is the sweep's: a finished member is read, a checkpointed one continues; a folder whose
+diagnostics changed in the last two minutes (pdem.app.sweep_members.BUSY_SECONDS) may be
+running elsewhere and is left alone and listed as running; ``--no-run`` runs nothing, writes
+nothing into the member folders but the pile measurements, and reports what has finished. A
+case with fewer finished members than ``--seeds`` is reported with the members it has and the
+missing ones listed, never filled in.
 
-A case stopped as numerically unstable (exit 3) is a finding, not a failure: it is reported
-with the time and the reason. Exit status: 0 when the report was written and no case failed
-for another reason, 1 otherwise.
+Outputs in ``--out`` (default pdem-out/study-paper): ``report.md`` and ``study.csv``
+(:mod:`pdem.app.study_report`), ``study.json`` (every number, each member's too),
+``max_kinetic_energy.png`` and the side views ``snapshot_final.png``, ``snapshot_t0.50.png`` ...
+(:mod:`pdem.app.study_figures`), and ``runs/<case>/seed<k>/``.
 
-Cost: the full study runs 5 s of simulated time, i.e. 5e6 steps of 4000 particles for
-"initial" (about 1.5 h on 2 cores); ``--duration`` gives a shorter look (the sandpile's inlet
-releases its first batch 0.22 m above the floor at 1 m/s downwards, so the first spheres land at
-about t = 0.13 s (:func:`first_landing_time`) and shorter durations show free fall only).
+Exit status: 0 when the report was written and no member failed; 1 when a member failed for a
+reason other than numerical instability (the report says which); 2 on bad input. Cost: the
+full study runs 5 s of simulated time per member: 5e6 steps of 4000 particles per "initial"
+member, hours on one core.
 """
 from __future__ import annotations
 
-import argparse
 import datetime as _dt
 import json
 import math
 import os
-import re
-import subprocess
 import sys
 import time
 from dataclasses import dataclass
@@ -57,325 +66,426 @@ from typing import Optional
 import numpy as np
 
 from pdem import __version__
-from pdem.analysis.piles import final_state_summary, first_landing_time, frame_index, measure_piles
+from pdem.analysis.piles import pile_geometry
+from pdem.analysis.statistics import detectable_difference, mean_ci, verdict, welch
+from pdem.analysis.tradeoff import summarize_members
 from pdem.app.errors import EXIT_ERROR, EXIT_OK, UsageError, positive
 from pdem.app.launch import mpiexec_path
-from pdem.app.study_report import (SETTLED_COORDINATION, SETTLED_SPEED, SNAPSHOT_TIMES, write_chart,
-                                   write_csv, write_report, write_snapshots)
+from pdem.app.sweep import SweepError, parse_adopt
+from pdem.app.sweep_impacts import micro_benchmarks, start_up_refusal, suggested_step
+from pdem.app.sweep_members import (REST_KINETIC_ENERGY, MemberBusy, MemberError, check_folder,
+                                    member_doc, member_scene, read_member, run_member)
 
-__all__ = ["StudyCase", "paper_cases", "run_study", "add_arguments", "main"]
+__all__ = ["StudyCase", "PAPER_CASES", "PAPER_REDUCED_DT", "round_down", "accepted_step",
+           "parse_cases", "plan_cases", "run_study", "add_arguments", "main"]
 
-PAPER_REDUCED_DT = 1e-5              # s: the paper's time step for "reduction 1"
+PAPER_REDUCED_DT = 1e-5    # s: the paper's step for "reduction 1"
+PAPER_REDUCTION = 10.0     # the paper's "reduction 1"
 
 
 @dataclass(frozen=True)
 class StudyCase:
-    key: str                 # folder name
-    label: str               # legend / table label
-    scene: str               # embedded scene name or TOML path
-    dt: Optional[float]      # --dt override (None: the scene's)
-    paper: str               # the paper's configuration it corresponds to
-    note: str = ""
+    key: str                   # folder name under OUT/runs, --cases and --adopt key
+    label: str                 # table and legend label
+    reduction: float           # E and G divided by this
+    dt: Optional[float]        # s; None: the largest accepted step (accepted_step)
+    paper: str                 # the paper's configuration it stands for
 
 
-def paper_cases() -> list:
-    return [
-        StudyCase("initial", "initial", "sandpile-full", None, "initial (E, G real; dt 1e-6 s)",
-                  "the paper's dt"),
-        StudyCase("reduction1", "reduction 1", "sandpile", None, "reduction 1 (E, G / 10)",
-                  "half the paper's dt (the paper's 1e-5 s is unstable in this scene)"),
-        StudyCase("reduction1-paper-dt", "reduction 1 at the paper's dt", "sandpile",
-                  PAPER_REDUCED_DT, "reduction 1 (E, G / 10; dt 1e-5 s)", "the paper's dt"),
-    ]
+PAPER_CASES = (
+    StudyCase("initial", "initial", 1.0, 1e-6, "initial (E, G real; dt 1e-6 s)"),
+    StudyCase("reduction1-paper-dt", "reduction 1, paper step", PAPER_REDUCTION, PAPER_REDUCED_DT,
+              "reduction 1 (E, G / 10; dt 1e-5 s)"),
+    StudyCase("reduction1", "reduction 1, accepted step", PAPER_REDUCTION, None,
+              "reduction 1 at the largest step pdem accepts"),
+    StudyCase("reduction2", "reduction 2", 100.0, None,
+              "not in the paper: E, G / 100 at the largest step pdem accepts"),
+)
+
+
+def round_down(x: float) -> float:
+    """``x`` > 0 rounded down to one significant digit (5.33e-6 -> 5e-6), as the float its
+    decimal text parses to."""
+    k = math.floor(math.log10(x))
+    mant = int(math.floor(x / 10.0 ** k))
+    while mant < 9 and float(f"{mant + 1}e{k}") <= x:
+        mant += 1
+    while mant > 1 and float(f"{mant}e{k}") > x:
+        mant -= 1
+    return float(f"{mant}e{k}")
+
+
+def _next_below(x: float) -> float:
+    k = math.floor(math.log10(x))
+    mant = int(round(x / 10.0 ** k))
+    return float(f"{mant - 1}e{k}") if mant > 1 else float(f"9e{k - 1}")
+
+
+def accepted_step(scene, reduction: float) -> dict:
+    """The largest accepted step at ``reduction`` (module docstring): ``{"start", "bisection",
+    "step", "refusal"}`` (``refusal``: the check's text at the start; ``step`` None when the
+    bisection found nothing)."""
+    start = PAPER_REDUCED_DT * math.sqrt(reduction / PAPER_REDUCTION)
+    found, refusal = suggested_step(scene, reduction, start)
+    step = None
+    if found is not None:
+        step = round_down(found)
+        for _ in range(20):
+            if not start_up_refusal(scene, reduction, step):
+                break
+            step = _next_below(step)
+        else:
+            step = None
+    return {"start": start, "bisection": found, "step": step, "refusal": refusal}
 
 
 # ------------------------------------------------------------------------------------------
 # command line
 # ------------------------------------------------------------------------------------------
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.description = ("Run the paper's sandpile cases (initial, reduction 1, reduction 1 at the "
-                          "paper's dt) as `pdem run` subprocesses and write a report folder: "
-                          "report.md, the max kinetic energy chart (the paper's Figure 2), "
-                          "snapshots, angle of repose, wall time and speed-up. The full study "
-                          "(5 s) takes about 1.5 h on 2 cores for 'initial' alone.")
+def add_arguments(parser) -> None:
+    parser.description = ("The paper's question over seeds: run the sandpile cases initial "
+                          "(R 1, 1e-6 s), reduction 1 at the paper's 1e-5 s (refused: not run "
+                          "without --force), reduction 1 and reduction 2 (R 10, 100) at the "
+                          "largest accepted step, --seeds times each (resumable sweep members), "
+                          "and write report.md, study.csv and pictures: angle of repose, "
+                          "packing, time to rest, wall time, each with its 95 %% interval, and "
+                          "the Welch difference to initial with a verdict.")
     parser.add_argument("which", choices=["paper"], help="the study to run (paper: the reference study)")
+    parser.add_argument("--scene", default="sandpile-full",
+                        help="scene file or embedded name whose moduli are the real ones "
+                             "(default sandpile-full)")
+    parser.add_argument("--seeds", type=int, default=1,
+                        help="members per case: member k has every seed + k (default 1)")
     parser.add_argument("--duration", type=float, default=None,
-                        help="simulated seconds per case (default: the scenes' 5 s)")
+                        help="simulated seconds per member (default: the scene's, 5 s)")
     parser.add_argument("--ranks", type=int, default=1,
-                        help="MPI ranks per case (mpiexec -n N; default 1 = serial)")
+                        help="MPI ranks per member (mpiexec -n N; default 1 = serial)")
     parser.add_argument("--out", type=Path, default=None,
                         help="report folder (default pdem-out/study-paper)")
     parser.add_argument("--cases", default=None,
-                        help="comma-separated subset of the cases initial, reduction1, "
-                             "reduction1-paper-dt (default all three)")
+                        help="comma-separated subset of " + ", ".join(c.key for c in PAPER_CASES)
+                             + "; KEY=DT gives that case the step DT [s] (default all)")
+    parser.add_argument("--adopt", action="append", default=[], metavar="CASE=DIR",
+                        help="take the members of CASE from DIR/seed<k> (folders started by hand "
+                             "with pdem run; their scene.toml must parse to the member's "
+                             "scene); repeatable")
+    parser.add_argument("--force", action="store_true",
+                        help="run the cases whose step pdem refuses at start-up too "
+                             "(pdem run --force)")
+    parser.add_argument("--no-run", action="store_true",
+                        help="run nothing: report on the members that have finished")
+    parser.add_argument("--rest-ke", type=float, default=REST_KINETIC_ENERGY,
+                        help="at rest once the largest particle kinetic energy stays below this "
+                             f"[J] (default {REST_KINETIC_ENERGY:g})")
+
+
+def parse_cases(text: Optional[str]) -> list:
+    """``"initial,reduction1=4e-6"`` -> the chosen :data:`PAPER_CASES` in their order, with
+    the steps given; None or '' -> all of them."""
+    if not text:
+        return list(PAPER_CASES)
+    known = {c.key: c for c in PAPER_CASES}
+    wanted = {}
+    for item in text.split(","):
+        item = item.strip()
+        if not item:
+            continue
+        key, sep, raw = (s.strip() for s in item.partition("="))
+        if key not in known:
+            raise UsageError(f"--cases {text!r}: unknown case {key!r}; choose from "
+                             + ", ".join(known))
+        dt = known[key].dt
+        if sep:
+            try:
+                dt = float(raw)
+            except ValueError:
+                raise UsageError(f"--cases: {item!r}: {raw!r} is not a step in seconds") from None
+            if not (math.isfinite(dt) and dt > 0):
+                raise UsageError(f"--cases: {item!r}: the step must be a positive number [s]")
+        wanted[key] = StudyCase(key, known[key].label, known[key].reduction, dt,
+                                known[key].paper)
+    if not wanted:
+        raise UsageError(f"--cases {text!r}: no case; choose from " + ", ".join(known))
+    return [wanted[c.key] for c in PAPER_CASES if c.key in wanted]
 
 
 def main(args, out, comm_factory) -> int:
-    """``python -m pdem study paper``; ``comm_factory`` is not used: the cases run as
+    """``python -m pdem study paper``; ``comm_factory`` is not used: the members run as
     subprocesses (``--ranks``), so the study itself must not be started under mpiexec."""
     from decomposition import launcher_size
+    from pdem.scene import load_scene
 
     if (launcher_size() or 1) > 1:
-        raise UsageError("run `pdem study` without mpiexec; --ranks N runs each case on N ranks")
+        raise UsageError("run `pdem study` without mpiexec; --ranks N runs each member on N ranks")
     positive("duration", args.duration)
     if args.ranks < 1:
         raise UsageError(f"--ranks = {args.ranks}: must be >= 1")
-    cases = paper_cases()
-    if args.cases:
-        wanted = [c.strip() for c in args.cases.split(",") if c.strip()]
-        known = {c.key for c in cases}
-        bad = [w for w in wanted if w not in known]
-        if bad or not wanted:
-            raise UsageError(f"--cases {args.cases!r}: unknown case(s) {', '.join(bad) or '(none)'}; "
-                             f"choose from {', '.join(c.key for c in cases)}")
-        cases = [c for c in cases if c.key in wanted]
-    if args.ranks > 1 and mpiexec_path(on_path=False) is None:
-        raise UsageError(f"--ranks {args.ranks}: no mpiexec next to {sys.executable}")
-    out_dir = args.out if args.out is not None else Path("pdem-out") / "study-paper"
-    result = run_study(out_dir, duration=args.duration, ranks=args.ranks, cases=cases, log=out)
-    return EXIT_OK if result["ok"] else EXIT_ERROR
-
-
-# ------------------------------------------------------------------------------------------
-# running one case
-# ------------------------------------------------------------------------------------------
-
-# The run's log is the only record of its time step against t_Rayleigh and of why it stopped;
-# everything else comes from its diagnostics.csv and particles.h5.
-_RE_DT = re.compile(r"dt = ([0-9.eE+-]+) s \((?:auto|given)\) = ([0-9.eE+-]+) t_Rayleigh "
-                    r"\(([0-9.eE+-]+) s\)")
-_RE_TIME = re.compile(r"t = ([0-9.eE+-]+) s")
-
-
-def case_command(case: StudyCase, run_dir: Path, duration: Optional[float], ranks: int) -> list:
-    cmd = [sys.executable, "-m", "pdem", "run", case.scene, "--out", str(run_dir)]
-    if duration is not None:
-        cmd += ["--duration", repr(float(duration))]
-    if case.dt is not None:
-        # the paper's own step: the start-up impact check would refuse it (that refusal is
-        # itself printed in run.log); --force lets the run show what the step does
-        cmd += ["--dt", repr(float(case.dt)), "--force"]
-    if ranks > 1:
-        launcher = mpiexec_path(on_path=False)
-        if launcher is None:
-            raise FileNotFoundError(f"no mpiexec next to {sys.executable}")
-        cmd = [launcher, "-n", str(ranks)] + cmd
-    return cmd
-
-
-def run_case(case: StudyCase, out_dir: Path, duration: Optional[float], ranks: int, log=print) -> dict:
-    """Run one case as a subprocess; its combined output goes to ``<case>/run.log`` (and its
-    progress lines to ``log``). Returns the summary of :func:`summarize_case`."""
-    run_dir = out_dir / case.key
-    run_dir.mkdir(parents=True, exist_ok=True)
-    cmd = case_command(case, run_dir, duration, ranks)
-    log(f"[{case.key}] {' '.join(cmd)}")
-    t0 = time.perf_counter()
-    lines = []
-    with open(run_dir / "run.log", "w", encoding="utf-8") as fh:
-        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                bufsize=1)
-        for line in proc.stdout:
-            fh.write(line)
-            fh.flush()
-            lines.append(line)
-            text = line.rstrip()
-            if text.startswith(("step", "done:", "unstable:", "error:")) or "warning" in text:
-                log(f"[{case.key}] {text}")
-        rc = proc.wait()
-    elapsed = time.perf_counter() - t0
-    return summarize_case(case, run_dir, "".join(lines), rc, elapsed, duration)
-
-
-def summarize_case(case: StudyCase, run_dir: Path, log_text: str, rc: int, elapsed: float,
-                   duration: Optional[float]) -> dict:
-    """The numbers of one finished (or stopped) run, from its output folder and its log."""
-    from pdem.io import read_diagnostics
-    from pdem.scene import load_scene
-
-    run_dir = Path(run_dir)
-    res = {"key": case.key, "label": case.label, "scene": case.scene, "paper": case.paper,
-           "note": case.note, "dt_override": case.dt, "exit_code": rc,
-           "process_seconds": elapsed, "run_dir": str(run_dir)}
+    if args.seeds < 1:
+        raise UsageError(f"--seeds = {args.seeds}: must be >= 1")
+    if not (math.isfinite(args.rest_ke) and args.rest_ke > 0):
+        raise UsageError(f"--rest-ke = {args.rest_ke}: must be a positive energy [J]")
+    cases = parse_cases(args.cases)
     try:
-        scene = load_scene(case.scene)
-        res["stiffness_reduction"] = scene.contact.stiffness_reduction
-        res["dt"] = case.dt if case.dt is not None else scene.simulation.dt
-        res["requested_duration"] = duration if duration is not None else scene.simulation.duration
-        res["scene_duration"] = scene.simulation.duration
-        res["particles_initial"] = sum(b.count if b.positions is None else len(b.positions)
-                                       for b in scene.particles)
-    except Exception as exc:  # noqa: BLE001 - the log below says what went wrong
-        scene = None
-        res["scene_error"] = str(exc)
-    m = _RE_DT.search(log_text)
-    if m:
-        res["dt"] = float(m.group(1))
-        res["dt_over_rayleigh"] = float(m.group(2))
-        res["rayleigh_time"] = float(m.group(3))
-    unstable = [ln for ln in log_text.splitlines() if ln.startswith("unstable:")]
-    errors = [ln for ln in log_text.splitlines() if ln.startswith("error:") or "error:" in ln[:40]]
-    if rc == 0:
-        res["status"], res["reason"] = "completed", ""
-    elif rc == 3 and unstable:
-        res["status"], res["reason"] = "unstable", unstable[-1][len("unstable:"):].strip()
-        t = _RE_TIME.search(res["reason"])
-        res["stopped_at"] = float(t.group(1)) if t else None
-    else:
-        res["status"] = "failed"
-        tail = [ln for ln in log_text.splitlines() if ln.strip()][-3:]
-        res["reason"] = (errors[-1] if errors else " / ".join(tail)) or f"exit status {rc}"
-    diag_path = run_dir / "diagnostics.csv"
-    diag = read_diagnostics(diag_path) if diag_path.exists() else {}
-    if diag and len(diag.get("time", [])):
-        t, kmax = diag["time"], diag["max_kinetic_energy"]
-        res["simulated_time"] = float(t[-1])
-        res["steps"] = int(diag["step"][-1])
-        res["wall_seconds"] = float(diag["wall_seconds"][-1])
-        i = int(np.nanargmax(kmax)) if np.any(np.isfinite(kmax)) else 0
-        res["max_ke_peak"] = float(kmax[i])
-        res["max_ke_peak_time"] = float(t[i])
-        res["max_ke_final"] = float(kmax[-1])
-        res["total_ke_final"] = float(diag["total_kinetic_energy"][-1])
-        res["max_overlap_ratio_final"] = float(diag["max_overlap_ratio"][-1])
-        res["removed"] = int(diag["removed"][-1])
-        npart = float(diag["particles"][-1])
-        # contacts per particle: each pair contact touches two particles, a wall contact one
-        res["coordination_final"] = ((2.0 * diag["contacts"][-1] + diag["wall_contacts"][-1]) / npart
-                                     if npart > 0 else 0.0)
-        res["max_ke_at"] = {}
-        for ts in SNAPSHOT_TIMES:
-            if ts <= t[-1] + 1e-9:
-                j = int(np.argmin(np.abs(t - ts)))
-                res["max_ke_at"][f"{ts:g}"] = {"time": float(t[j]), "max_ke": float(kmax[j])}
-    if res.get("wall_seconds") and res.get("steps"):
-        res["steps_per_second"] = res["steps"] / res["wall_seconds"]
-        if res.get("dt") and res.get("scene_duration"):
-            full_steps = res["scene_duration"] / res["dt"]
-            res["estimated_full_seconds"] = full_steps / res["steps_per_second"]
-    if res.get("simulated_time"):
-        res["wall_per_simulated_second"] = res.get("wall_seconds", math.nan) / res["simulated_time"]
-    res["frames"] = frame_index(run_dir / "particles.h5")
-    res["final_state"] = fs = final_state_summary(run_dir / "particles.h5", res["frames"])
-    if "p95_speed" in fs:
-        # at rest AND supported: free fall is slow at first, so speed alone does not tell
-        fs["coordination"] = res.get("coordination_final")
-        fs["settled"] = bool(fs["p95_speed"] < SETTLED_SPEED
-                             and (res.get("coordination_final") or 0.0) >= SETTLED_COORDINATION)
-    res["angle_of_repose"] = measure_piles(run_dir, scene, res["frames"])
-    return res
+        adopt = parse_adopt(args.adopt)
+    except SweepError as exc:
+        raise UsageError(str(exc).replace("SETTING=DIR", "CASE=DIR")) from None
+    bad = [k for k in adopt if k not in {c.key for c in cases}]
+    if bad:
+        raise UsageError(f"--adopt {bad[0]}=...: no such case in this study; cases: "
+                         + ", ".join(c.key for c in cases))
+    if args.ranks > 1 and mpiexec_path() is None:
+        raise UsageError(f"--ranks {args.ranks}: no mpiexec next to {sys.executable} or on PATH")
+    scene = load_scene(args.scene)
+    out_dir = args.out if args.out is not None else Path("pdem-out") / "study-paper"
+    record = run_study(args.scene, cases, out_dir, seeds=args.seeds, duration=args.duration,
+                       ranks=args.ranks, adopt=adopt, force=args.force, run=not args.no_run,
+                       rest_threshold=args.rest_ke, log=out, scene=scene,
+                       command=command_line(args, cases, adopt, out_dir))
+    return EXIT_OK if record["ok"] else EXIT_ERROR
+
+
+def command_line(args, cases, adopt, out_dir) -> str:
+    given = ",".join(c.key + (f"={c.dt:g}" if c.dt != d.dt else "")
+                     for c in cases for d in PAPER_CASES if d.key == c.key)
+    parts = ["python -m pdem study paper"]
+    if args.scene != "sandpile-full":
+        parts.append(f"--scene {args.scene}")
+    if args.seeds != 1:
+        parts.append(f"--seeds {args.seeds}")
+    if args.duration is not None:
+        parts.append(f"--duration {args.duration:g}")
+    if args.ranks != 1:
+        parts.append(f"--ranks {args.ranks}")
+    if args.cases:
+        parts.append(f"--cases {given}")
+    parts += [f"--adopt {k}={v}" for k, v in adopt.items()]
+    parts += (["--force"] if args.force else []) + (["--no-run"] if args.no_run else [])
+    if args.rest_ke != REST_KINETIC_ENERGY:
+        parts.append(f"--rest-ke {args.rest_ke:g}")
+    return " ".join(parts + [f"--out {out_dir}"])
 
 
 # ------------------------------------------------------------------------------------------
-# the study
+# the cases' steps and what they do to an impact
 # ------------------------------------------------------------------------------------------
 
-def run_study(out_dir: Path, duration: Optional[float] = None, ranks: int = 1, cases=None,
-              log=print) -> dict:
-    """Run ``cases`` (default :func:`paper_cases`) and write the report folder ``out_dir``.
+def plan_cases(scene, cases, log=print) -> list:
+    """One dict per case: key, label, paper, reduction, dt (None when no step was found), how
+    the step was chosen (``dt_source``, ``search``), the Rayleigh time and dt / t_R, the
+    start-up check's refusal ('' when accepted) and the micro-benchmarks of the step."""
+    from pdem.engine.impacts import benchmark_setup
+    from pdem.model import rayleigh_time
 
-    Returns the study record (also written to ``study.json``); ``ok`` is False when a case
-    failed for a reason other than numerical instability or the report could not be written."""
-    from pdem.scene import load_scene
-
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    cases = list(cases) if cases is not None else paper_cases()
-    t_start = time.perf_counter()
-    results = [run_case(c, out_dir, duration, ranks, log=log) for c in cases]
-    by_key = {r["key"]: r for r in results}
-    files = write_chart(out_dir, results)
-    scene = None  # the box and walls the snapshots draw: every case's scene has the same
+    setup = benchmark_setup(scene)
+    plans = []
     for c in cases:
-        try:
-            scene = load_scene(c.scene)
-            break
-        except Exception:  # noqa: BLE001 - its case's summary already says why (scene_error)
+        t_r = rayleigh_time(scene, c.reduction)
+        p = {"key": c.key, "label": c.label, "paper": c.paper, "reduction": c.reduction,
+             "t_rayleigh": t_r, "dt": c.dt, "search": None, "impact_speed": setup["speed"]}
+        default = next(d.dt for d in PAPER_CASES if d.key == c.key)
+        if c.dt is None:
+            log(f"study: {c.key}: finding the largest step the start-up check accepts ...")
+            p["search"] = s = accepted_step(scene, c.reduction)
+            p["dt"] = s["step"]
+            p["dt_source"] = (f"largest accepted step: the start-up check's bisection below "
+                              f"{s['start']:.3g} s gives {s['bisection']:.3g} s, rounded down "
+                              f"to {s['step']:.3g} s" if s["step"] is not None else
+                              f"no accepted step found below {s['start']:.3g} s")
+        else:
+            p["dt_source"] = ("the paper's" if default is not None and c.dt == default
+                              else "given with --cases")
+        if p["dt"] is None:
+            p.update(dt_fraction=math.nan, refusal=p["search"]["refusal"], micro={})
+        else:
+            p["dt_fraction"] = p["dt"] / t_r
+            p["refusal"] = start_up_refusal(scene, c.reduction, p["dt"])
+            p["micro"] = {k: v for k, v in micro_benchmarks(setup, c.reduction, p["dt"]).items()}
+        log(f"study: {c.key}: R {c.reduction:g}, dt = "
+            + (f"{p['dt']:.3g} s ({p['dt_fraction']:.3g} t_R)" if p["dt"] else "none")
+            + (", refused at start-up" if p["refusal"] else ""))
+        plans.append(p)
+    return plans
+
+
+# ------------------------------------------------------------------------------------------
+# members
+# ------------------------------------------------------------------------------------------
+
+def _progress(folder: Path, end: float) -> str:
+    from pdem.io import read_diagnostics
+    path = folder / "diagnostics.csv"
+    if not path.is_file():
+        return ""
+    d = read_diagnostics(path)
+    return f"at t = {float(d['time'][-1]):.4g} s of {end:g} s" if len(d.get("time", ())) else ""
+
+
+def _member(plan, k, base: Path, *, source, duration, end, ranks, force, run, rest, log) -> dict:
+    """The state of member ``k`` of a case (running, continuing or reading it)."""
+    folder = base / f"seed{k}"
+    doc = member_doc(source, plan["reduction"], plan["dt"], k, duration)
+    entry = {"seed": k, "folder": str(folder), "state": "", "note": "", "numbers": None}
+    try:
+        if run:
+            m = run_member(doc, folder, ranks=ranks, log=log, rest_threshold=rest,
+                           force=force and bool(plan["refusal"]))
+        else:
+            m = read_member(doc, folder, rest_threshold=rest, record=False)
+    except MemberBusy:
+        age = time.time() - (folder / "diagnostics.csv").stat().st_mtime
+        entry.update(state="running", note=f"running elsewhere ({_progress(folder, end)}; "
+                                           f"diagnostics written {age:.0f} s ago)")
+        return entry
+    except MemberError as exc:
+        entry.update(state="failed", note=str(exc))
+        return entry
+    if m is None:
+        where = _progress(folder, end)
+        if where:
+            entry.update(state="stopped", note=f"stopped {where}; the next run of the study "
+                                               "continues it")
+        else:
+            entry.update(state="not started", note="not started")
+        return entry
+    entry["numbers"] = m
+    entry["state"] = "finished" if m.get("stable", True) else "unstable"
+    entry["note"] = "" if m.get("stable", True) else f"stopped as unstable: {m.get('reason', '')}"
+    return entry
+
+
+def _preflight(plans, bases, source, duration, seeds) -> None:
+    """Every existing member folder must hold its member's scene (else exit 2 before anything runs)."""
+    for p in plans:
+        if p["key"] not in bases:
             continue
-    snapshots = write_snapshots(out_dir, results, scene) if scene is not None else []
-    files["snapshots"] = [s["file"] for s in snapshots]
-
-    comparison = compare(by_key)
-    record = {
-        "study": "paper", "pdem_version": __version__,
-        "date": _dt.datetime.now().isoformat(timespec="seconds"),
-        "command": " ".join([Path(sys.executable).name, "-m", "pdem", "study", "paper"]
-                            + ([f"--duration {duration:g}"] if duration is not None else [])
-                            + [f"--ranks {ranks}", f"--out {out_dir}"]
-                            + ([f"--cases {','.join(c.key for c in cases)}"]
-                               if [c.key for c in cases] != [c.key for c in paper_cases()] else [])),
-        "duration": duration, "ranks": ranks, "cpu_count": os.cpu_count(),
-        "study_seconds": time.perf_counter() - t_start,
-        "cases": [_jsonable(r) for r in results], "comparison": comparison, "files": files,
-        "snapshots": snapshots,
-        "first_landing_time": first_landing_time(scene) if scene is not None else None,
-    }
-    ok = all(r["status"] in ("completed", "unstable") for r in results)
-    record["ok"] = ok
-    (out_dir / "study.json").write_text(json.dumps(record, indent=2, default=_json_default) + "\n")
-    write_csv(out_dir / "study.csv", results)
-    (out_dir / "report.md").write_text(write_report(record, results))
-    log(f"wrote {out_dir / 'report.md'} ({'all cases ran' if ok else 'a case FAILED, see report'})")
-    return record
+        for k in range(seeds):
+            folder = bases[p["key"]] / f"seed{k}"
+            if (folder / "scene.toml").is_file():
+                doc = member_doc(source, p["reduction"], p["dt"], k, duration)
+                try:
+                    check_folder(folder, member_scene(doc, folder))
+                except MemberError as exc:
+                    raise UsageError(str(exc)) from None
 
 
+def summarize(plan: dict) -> None:
+    """``stats`` of a case from its finished members (pdem.analysis.tradeoff.summarize_members)."""
+    done = [m["numbers"] for m in plan.get("members", ()) if m["numbers"] is not None]
+    plan["finished"] = len(done)
+    plan["unstable"] = sum(1 for m in done if not m.get("stable", True))
+    plan["stats"] = summarize_members(done) if done else None
 
-def compare(by_key: dict) -> dict:
-    """Speed-up and angle differences of every case against "initial"."""
-    ref = by_key.get("initial")
+
+def compare(plan: dict, ref: Optional[dict], compartments) -> dict:
+    """Against the reference case: the Welch difference of the angle (main compartment and
+    each one) with its half-width, the detectable difference and the verdict, and the
+    wall-time ratio (reference's mean over this case's)."""
+    if ref is None or plan is ref or not plan.get("stats") or not ref.get("stats"):
+        return {}
+    a, b = plan["stats"]["_values"], ref["stats"]["_values"]
     out = {}
-    for key, r in by_key.items():
-        if key == "initial" or ref is None:
-            continue
-        c = {}
-        a, b = ref.get("wall_per_simulated_second"), r.get("wall_per_simulated_second")
-        if a and b and math.isfinite(a) and math.isfinite(b) and b > 0:
-            c["speedup_wall_per_simulated_second"] = a / b
-        a, b = ref.get("process_seconds"), r.get("process_seconds")
-        same_span = abs(ref.get("simulated_time", -1) - r.get("simulated_time", -2)) < 1e-9
-        if a and b and same_span:
-            c["speedup_process"] = a / b
-        a, b = ref.get("steps"), r.get("steps")
-        if a and b and same_span:
-            c["step_ratio"] = a / b
-        angles = {}
-        rc = ref.get("angle_of_repose", {}).get("compartments", {})
-        for ck, e in r.get("angle_of_repose", {}).get("compartments", {}).items():
-            e0 = rc.get(ck, {})
-            d = {}
-            for side in ("left_angle_deg", "right_angle_deg", "mean_angle_deg"):
-                if e.get(side) is not None and e0.get(side) is not None:
-                    d[side.replace("_angle_deg", "")] = e[side] - e0[side]
-            if d:
-                angles[ck] = d
-        c["angle_difference_deg"] = angles
-        kr, kc = ref.get("max_ke_at", {}), r.get("max_ke_at", {})
-        c["max_ke_ratio_at"] = {t: kc[t]["max_ke"] / kr[t]["max_ke"] for t in kc
-                                if t in kr and kr[t]["max_ke"] > 0}
-        if ref.get("max_ke_final") and r.get("max_ke_final") is not None and same_span:
-            c["max_ke_final_ratio"] = r["max_ke_final"] / ref["max_ke_final"]
-        out[key] = c
+    for q in ["angle_of_repose"] + [f"{k}_angle" for k in compartments]:
+        d = welch(a.get(q, []), b.get(q, []))
+        out[q] = {"difference": d.diff, "ci95": d.half, "se": d.se, "df": d.df,
+                  "detectable": detectable_difference(d.se, d.df),
+                  "verdict": verdict(d.diff, d.half), "n": mean_ci(a.get(q, [])).n,
+                  "n_reference": mean_ci(b.get(q, [])).n}
+    wa, wb = plan["stats"]["wall_seconds_mean"], ref["stats"]["wall_seconds_mean"]
+    out["wall_time_ratio"] = wb / wa if wa > 0 and math.isfinite(wa) and math.isfinite(wb) \
+        else math.nan
     return out
 
 
-def _json_default(o):
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, tuple):
-        return list(o)
-    return str(o)
+def run_study(source: str, cases, out_dir: Path, *, seeds: int = 1, duration=None, ranks=1,
+              adopt=None, force=False, run=True, rest_threshold=REST_KINETIC_ENERGY, log=print,
+              scene=None, command: str = "") -> dict:
+    """Plan the cases, run (or read) their members in rounds of seeds, and write the report
+    folder after every round; returns the study record (also ``study.json``)."""
+    from pdem.scene import load_scene
+
+    scene = scene if scene is not None else load_scene(source)
+    out_dir = Path(out_dir)
+    adopt = dict(adopt or {})
+    plans = plan_cases(scene, cases, log)
+    end = duration if duration is not None else scene.simulation.duration
+    bases = {p["key"]: Path(adopt.get(p["key"], out_dir / "runs" / p["key"])) for p in plans
+             if p["dt"] is not None and (force or not p["refusal"])}
+    _preflight(plans, bases, source, duration, seeds)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for p in plans:
+        p["members"] = []
+        p["run"] = p["key"] in bases
+        p["folder"] = str(bases[p["key"]]) if p["run"] else ""
+    t0 = time.perf_counter()
+    record = None
+    for k in range(seeds):
+        for p in plans:
+            if not p["run"]:
+                continue
+            log(f"study: {p['key']} seed {k} ...")
+            m = _member(p, k, bases[p["key"]], source=source, duration=duration, end=end,
+                        ranks=ranks, force=force, run=run, rest=rest_threshold, log=log)
+            log(f"  seed {k}: {m['state']}" + (f" ({m['note']})" if m["note"] else ""))
+            p["members"].append(m)
+        record = write_outputs(out_dir, plans, scene, seeds=seeds, duration=end, ranks=ranks,
+                               run=run, force=force, command=command, rest=rest_threshold,
+                               seconds=time.perf_counter() - t0, complete=k == seeds - 1,
+                               short=duration is not None and duration < scene.simulation.duration)
+    if record is None:      # no case runs at all (every step refused, no --force)
+        record = write_outputs(out_dir, plans, scene, seeds=seeds, duration=end, ranks=ranks,
+                               run=run, force=force, command=command, rest=rest_threshold,
+                               seconds=time.perf_counter() - t0, complete=True,
+                               short=duration is not None and duration < scene.simulation.duration)
+    log(f"wrote {out_dir / 'report.md'}"
+        + ("" if record["ok"] else " (a member FAILED: see the report)"))
+    return record
 
 
-def _jsonable(r: dict) -> dict:
-    r = dict(r)
-    aor = r.get("angle_of_repose")
-    if isinstance(aor, dict) and "compartments" in aor:
-        aor = dict(aor)
-        aor["compartments"] = {k: {kk: vv for kk, vv in v.items() if not kk.startswith("_")}
-                               for k, v in aor["compartments"].items()}
-        r["angle_of_repose"] = aor
-    r["frames"] = [{"group": g, "time": t, "n": n} for g, t, n in r.get("frames", [])]
-    return r
+def write_outputs(out_dir: Path, plans, scene, **info) -> dict:
+    """Statistics, comparison, pictures, study.json, study.csv and report.md of the members
+    so far."""
+    from pdem.app.study_figures import write_kinetic_energy, write_snapshots
+    from pdem.app.study_report import write_csv, write_report
+
+    compartments = [c["key"] for c in pile_geometry(scene)["compartments"]]
+    for p in plans:
+        summarize(p)
+    ref = next((p for p in plans if p["key"] == "initial"), None)
+    for p in plans:
+        p["comparison"] = compare(p, ref, compartments)
+    files, notes = [], []
+    for name, draw in (("max_kinetic_energy.png", lambda path: write_kinetic_energy(path, plans)),
+                       ("snapshots", lambda path: write_snapshots(out_dir, plans, scene))):
+        try:
+            made = draw(out_dir / name)
+            files += made if isinstance(made, list) else ([name] if made else [])
+        except Exception as exc:  # noqa: BLE001 - the pictures are a convenience
+            notes.append(f"{name} not written: {type(exc).__name__}: {exc}")
+    failed = [(p["key"], m) for p in plans for m in p["members"] if m["state"] == "failed"]
+    record = {"study": "paper", "pdem_version": __version__, "scene": scene.name,
+              "scene_source": scene.source,
+              "date": _dt.datetime.now().isoformat(timespec="seconds"),
+              "cpu_count": os.cpu_count(), "compartments": compartments, "files": files,
+              "notes": notes, "ok": not failed, **info, "cases": plans}
+    (out_dir / "study.json").write_text(json.dumps(_jsonable(record), indent=2) + "\n",
+                                        encoding="utf-8")
+    write_csv(out_dir / "study.csv", plans, compartments, info["seeds"])
+    (out_dir / "report.md").write_text(write_report(record, scene), encoding="utf-8")
+    return record
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (np.floating, float)):
+        return float(x) if math.isfinite(x) else None
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, np.bool_):
+        return bool(x)
+    if isinstance(x, Path):
+        return str(x)
+    return x

@@ -26,8 +26,8 @@ from pdem.analysis.piles import frame_index, pile_geometry, read_frame
 from pdem.analysis.tradeoff import is_nan, pareto_front
 from pdem.io import read_diagnostics
 
-__all__ = ["legible_log_axis", "plot", "plot_angle", "plot_pareto", "plot_kinetic_energy",
-           "plot_piles"]
+__all__ = ["legible_log_axis", "plot", "plot_angle", "plot_pareto", "kinetic_energy_bands",
+           "plot_kinetic_energy", "plot_piles"]
 
 MARKERS = "osD^v<>p*h"
 
@@ -181,15 +181,18 @@ def plot_pareto(rows: list, path: Path) -> bool:
     return True
 
 
-def plot_kinetic_energy(rows: list, path: Path) -> bool:
-    """``kinetic_energy.png`` (see the module docstring); False without any diagnostics."""
+def kinetic_energy_bands(groups: list, path: Path, title: str) -> bool:
+    """The paper's Figure 2 of several groups of runs overlaid: ``groups`` is ``[(label,
+    [diagnostics.csv paths])]``; per group the median over its runs of the largest particle
+    kinetic energy at the first run's diagnostics times (a line) and, for two runs or more, the
+    band from the smallest to the largest. Files that do not exist are left out; False when no
+    group has any."""
     fig = _figure(8.0, 5.0)
     ax = fig.add_subplot(1, 1, 1)
     drawn = False
-    for k, r in enumerate(_run(rows)):
+    for k, (label, paths) in enumerate(groups):
         series = []
-        for seed in range(r["seeds"]):
-            csv_path = r["_folder"] / f"seed{seed}" / "diagnostics.csv"
+        for csv_path in paths:
             if csv_path.is_file():
                 d = read_diagnostics(csv_path)
                 series.append((np.asarray(d["time"]), np.asarray(d["max_kinetic_energy"])))
@@ -199,7 +202,7 @@ def plot_kinetic_energy(rows: list, path: Path) -> bool:
         ke = np.array([np.interp(t, s[0], s[1]) for s in series])
         ke = np.where(ke > 0, ke, np.nan)      # no particle yet: nothing to draw on a log axis
         color = f"C{k % 10}"
-        ax.plot(t, np.median(ke, axis=0), color=color, lw=1, label=_label(r))
+        ax.plot(t, np.median(ke, axis=0), color=color, lw=1, label=label)
         if len(series) > 1:
             ax.fill_between(t, ke.min(axis=0), ke.max(axis=0), color=color, alpha=0.2, lw=0)
         drawn = True
@@ -208,13 +211,21 @@ def plot_kinetic_energy(rows: list, path: Path) -> bool:
     ax.set_yscale("log")
     ax.set_xlabel("time [s]")
     ax.set_ylabel("largest particle kinetic energy [J]")
-    ax.set_title("maximum kinetic energy (line: median over the seeds; band: min to max)")
+    ax.set_title(title)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7)
     legible_log_axis(ax.yaxis)
     fig.tight_layout()
     fig.savefig(str(path), dpi=120)
     return True
+
+
+def plot_kinetic_energy(rows: list, path: Path) -> bool:
+    """``kinetic_energy.png`` (see the module docstring); False without any diagnostics."""
+    groups = [(_label(r), [r["_folder"] / f"seed{seed}" / "diagnostics.csv"
+                           for seed in range(r["seeds"])]) for r in _run(rows)]
+    return kinetic_energy_bands(groups, path, "maximum kinetic energy (line: median over the "
+                                              "seeds; band: min to max)")
 
 
 def plot_piles(rows: list, scene, path: Path) -> bool:

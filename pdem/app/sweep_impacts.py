@@ -15,7 +15,8 @@ At the scene's particle material, radius, interactions, contact model and
   from the normal.
 
 :func:`start_up_refusal` asks pdem's start-up check of the time step (pdem.engine.startcheck)
-whether a run of the scene at the setting would be refused.
+whether a run of the scene at the setting would be refused; :func:`suggested_step` also returns
+the largest step below a refused one that the check's bisection finds accepted.
 """
 from __future__ import annotations
 
@@ -27,7 +28,7 @@ from pdem.engine.impacts import impact_scene_text, run_impact
 from pdem.engine.simulation import Simulation
 
 __all__ = ["OBLIQUE_ANGLE_DEG", "PHASES", "micro_benchmarks", "scaled_scene",
-           "start_up_refusal"]
+           "start_up_refusal", "suggested_step"]
 
 OBLIQUE_ANGLE_DEG = 20.0  # from the normal: tan 20 deg = 0.36 < 3.5 mu (1 + e) for mu >= 0.1
 PHASES = (0.25, 0.5, 0.75)
@@ -108,9 +109,9 @@ def scaled_scene(scene, reduction: float, dt: float):
         simulation=dataclasses.replace(scene.simulation, dt=float(dt)))
 
 
-def start_up_refusal(scene, reduction: float, dt: float) -> str:
-    """'' when pdem accepts dt for the scene at this reduction, else the refusal of its start-up
-    check of the time step (pdem.engine.startcheck.check_time_step, which every Simulation runs)."""
+def _time_step_error(scene, reduction: float, dt: float):
+    """The TimeStepError pdem's start-up check (pdem.engine.startcheck.check_time_step, which
+    every Simulation runs) raises for the scene at this reduction and step, or None."""
     from pdem.engine.generate import build_particles
     from pdem.engine.startcheck import TimeStepError, check_time_step
     from pdem.model import Model
@@ -119,5 +120,21 @@ def start_up_refusal(scene, reduction: float, dt: float) -> str:
     try:
         check_time_step(scaled, ts, simulation_class=Simulation)
     except TimeStepError as exc:
-        return str(exc)
-    return ""
+        return exc
+    return None
+
+
+def start_up_refusal(scene, reduction: float, dt: float) -> str:
+    """'' when pdem accepts dt for the scene at this reduction, else the refusal of its start-up
+    check of the time step (pdem.engine.startcheck.check_time_step, which every Simulation runs)."""
+    exc = _time_step_error(scene, reduction, dt)
+    return "" if exc is None else str(exc)
+
+
+def suggested_step(scene, reduction: float, dt: float) -> tuple:
+    """``(step, refusal)``: ``(dt, '')`` when the start-up check accepts dt, else the largest
+    step below dt at which every contact pair passes, found by the check's bisection
+    (``TimeStepError.suggested_dt``, 3 significant digits; None when none was found), and the
+    refusal of dt."""
+    exc = _time_step_error(scene, reduction, dt)
+    return (float(dt), "") if exc is None else (exc.suggested_dt, str(exc))

@@ -10,12 +10,15 @@ when the sweep is shortened, and ``output.checkpoint_interval`` set to
 particles.h5/.xmf, checkpoint.h5, pile.json) plus ``run.log`` and, once the run has ended,
 ``member.json`` with its numbers (:func:`member_numbers`).
 
-Resuming (:func:`run_member`): a folder with ``member.json`` is done and only read; one with a
-checkpoint continues with ``--restart DIR/checkpoint.h5`` (bit for bit: the continuation ends
-as an uninterrupted run would); else the member starts. A folder is adopted only when its
-``scene.toml`` parses to the member's scene (the :class:`pdem.scene.Scene` dataclasses equal
-apart from source, name and description), whatever its text; a folder holding another scene is
-an error naming it, never overwritten.
+Resuming (:func:`run_member`): a folder with ``member.json`` is done and only read, and so is
+a run folder whose diagnostics reach the member's last step and whose ``run.log`` (if any) ends
+with ``done:``, not ``unstable:`` (a run started by hand that ended: :func:`read_member`); one
+whose diagnostics changed in the last :data:`BUSY_SECONDS` may be running and is left alone
+(:class:`MemberBusy`); one with a checkpoint continues with ``--restart DIR/checkpoint.h5`` (bit
+for bit: the continuation ends as an uninterrupted run would); else the member starts. A folder
+is adopted only when its ``scene.toml`` parses to the member's scene (the
+:class:`pdem.scene.Scene` dataclasses equal apart from source, name and description), whatever
+its text; a folder holding another scene is an error naming it, never overwritten.
 """
 from __future__ import annotations
 
@@ -36,8 +39,9 @@ from pdem.io import read_diagnostics
 from pdem.scene import SceneError, embedded_scene_text, load_scene
 from pdem.scene.writer import dump_toml
 
-__all__ = ["CHECKPOINT_INTERVAL", "REST_KINETIC_ENERGY", "MemberError", "member_doc",
-           "same_scene", "run_member", "member_numbers", "wall_seconds"]
+__all__ = ["CHECKPOINT_INTERVAL", "REST_KINETIC_ENERGY", "MemberError", "MemberBusy", "member_doc",
+           "member_scene", "same_scene", "check_folder", "read_member", "run_member",
+           "member_numbers", "wall_seconds"]
 
 CHECKPOINT_INTERVAL = 0.1      # s of simulated time between a member's checkpoints (default)
 REST_KINETIC_ENERGY = 1e-6     # J: the pile is at rest once the largest particle KE stays below
@@ -46,6 +50,11 @@ BUSY_SECONDS = 120.0           # a folder whose diagnostics changed this recentl
 
 class MemberError(Exception):
     """A member that cannot be run or adopted (the sweep stops with exit 2)."""
+
+
+class MemberBusy(MemberError):
+    """A member folder whose diagnostics changed in the last :data:`BUSY_SECONDS`: a run may
+    still be going on there."""
 
 
 def _scene_text(source: str) -> str:
@@ -166,7 +175,14 @@ def _from_json(x):
     return math.nan if x is None else x
 
 
-def _check_folder(folder: Path, scene) -> None:
+def member_scene(doc: dict, folder: Path):
+    """The parsed scene of member ``doc`` as its folder's ``scene.toml`` would hold it."""
+    from pdem.scene import parse_scene
+    return parse_scene(dump_toml(doc), source=str(folder / "scene.toml"), name="scene")
+
+
+def check_folder(folder: Path, scene) -> None:
+    """MemberError unless ``folder/scene.toml`` parses to ``scene`` (:func:`same_scene`)."""
     try:
         there = load_scene(folder / "scene.toml")
     except (SceneError, OSError) as exc:
@@ -178,26 +194,73 @@ def _check_folder(folder: Path, scene) -> None:
                           "another --out")
 
 
+def _last_verdict(folder: Path) -> str:
+    """The last ``done:`` or ``unstable: ...`` line of ``run.log`` ('' without either)."""
+    path = folder / "run.log"
+    if not path.is_file():
+        return ""
+    last = ""
+    with open(path, encoding="utf-8", errors="replace") as fh:
+        for line in fh:
+            if line.startswith(("done:", "unstable: ")):
+                last = line.rstrip()
+    return last
+
+
+def _ended(folder: Path, scene) -> bool:
+    """Whether the run in ``folder`` reached the member's last step and ended there (its
+    run.log, if any, says ``done:`` last)."""
+    path = folder / "diagnostics.csv"
+    if not path.is_file():
+        return False
+    diag = read_diagnostics(path)
+    if not len(diag.get("step", ())):
+        return False
+    last = int(round(scene.simulation.duration / scene.simulation.dt))
+    return int(diag["step"][-1]) >= last and not _last_verdict(folder).startswith("unstable")
+
+
+def read_member(doc: dict, folder: Path, *, rest_threshold: float = REST_KINETIC_ENERGY,
+                record: bool = True):
+    """The numbers of member ``doc`` if ``folder`` holds it ended (``member.json``, or a run
+    that reached its last step: see the module docstring; ``record`` writes ``member.json``
+    for the latter), else None. MemberError for a folder of another scene, MemberBusy for
+    one that may be running."""
+    scene = member_scene(doc, folder)
+    if not (folder / "scene.toml").is_file():
+        return None
+    check_folder(folder, scene)
+    marker = folder / "member.json"
+    if marker.is_file():
+        done = _from_json(json.loads(marker.read_text(encoding="utf-8")))
+        done["resumed"] = "done"
+        return done
+    diag = folder / "diagnostics.csv"
+    if diag.is_file() and time.time() - diag.stat().st_mtime < BUSY_SECONDS:
+        raise MemberBusy(f"{folder}: its diagnostics.csv was written "
+                         f"{time.time() - diag.stat().st_mtime:.0f} s ago: a run may still "
+                         "be going on there; wait for it or stop it, then run the sweep again")
+    if not _ended(folder, scene):
+        return None
+    numbers = member_numbers(folder, load_scene(folder / "scene.toml"), rest_threshold)
+    numbers.update(stable=True, reason="")
+    if record:
+        marker.write_text(json.dumps(_json_safe(numbers), indent=2), encoding="utf-8")
+    numbers["resumed"] = "done"
+    return numbers
+
+
 def run_member(doc: dict, folder: Path, *, ranks: int = 1, log=print,
-               rest_threshold: float = REST_KINETIC_ENERGY) -> dict:
+               rest_threshold: float = REST_KINETIC_ENERGY, force: bool = False) -> dict:
     """Run, continue or read member ``doc`` in ``folder`` (see the module docstring); returns
-    its numbers plus ``stable``, ``reason`` and ``resumed`` ("done", "restart" or "")."""
-    from pdem.scene import parse_scene
-    text = dump_toml(doc)
-    scene = parse_scene(text, source=str(folder / "scene.toml"), name="scene")
+    its numbers plus ``stable``, ``reason`` and ``resumed`` ("done", "restart" or "").
+    ``force``: the run passes ``--force`` (a step the start-up check refuses runs anyway)."""
+    done = read_member(doc, folder, rest_threshold=rest_threshold)
+    if done is not None:
+        return done
     marker = folder / "member.json"
     resumed = ""
     if (folder / "scene.toml").is_file():
-        _check_folder(folder, scene)
-        if marker.is_file():
-            done = _from_json(json.loads(marker.read_text(encoding="utf-8")))
-            done["resumed"] = "done"
-            return done
-        diag = folder / "diagnostics.csv"
-        if diag.is_file() and time.time() - diag.stat().st_mtime < BUSY_SECONDS:
-            raise MemberError(f"{folder}: its diagnostics.csv was written "
-                              f"{time.time() - diag.stat().st_mtime:.0f} s ago: a run may still "
-                              "be going on there; wait for it or stop it, then run the sweep again")
         if (folder / "checkpoint.h5").is_file():
             resumed = "restart"
     else:
@@ -205,10 +268,12 @@ def run_member(doc: dict, folder: Path, *, ranks: int = 1, log=print,
             raise MemberError(f"{folder}: exists without a scene.toml; move it away or choose "
                               "another --out")
         folder.mkdir(parents=True, exist_ok=True)
-        (folder / "scene.toml").write_text(text, encoding="utf-8")
+        (folder / "scene.toml").write_text(dump_toml(doc), encoding="utf-8")
     cmd = [sys.executable, "-m", "pdem", "run", str(folder / "scene.toml"), "--out", str(folder)]
     if resumed:
         cmd += ["--restart", str(folder / "checkpoint.h5")]
+    if force:
+        cmd.append("--force")
     if ranks > 1:
         cmd = [_mpiexec(), "-n", str(ranks)] + cmd
     log(f"    {'continuing from ' + str(folder / 'checkpoint.h5') if resumed else 'running ' + str(folder)}")
