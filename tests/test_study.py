@@ -1,29 +1,77 @@
-"""``python -m pdem study paper`` (pdem/app/study.py, pdem/app/study_report.py) and
+"""``python -m pdem study paper`` (pdem/app/study.py, study_report.py, study_figures.py) and
 scripts/reproduce_paper.py.
 
-The end-to-end test runs the real embedded sandpile scenes for 0.002 s (2000 + 400 + 200 steps
-of 4000 particles, about 20 s); the instability path uses the small tests/scenes/dense_box.toml
-at a time step far beyond its stability limit.
+The runs use a soft variant of tests/scenes/small_pile.toml (:func:`soft_pile`: 200 spheres
+collapse into a pile in 0.5 s, 20000 steps at 2.5e-5 s for "initial", a few seconds a member):
+a 2-seed study end to end, the report while members are missing (running elsewhere, stopped,
+not started), adoption of folders run by hand, the refused paper step reported without running
+and run with --force, a failed member. The steps of the real sandpile-full (the accepted step
+search) are checked without running it.
 """
 from __future__ import annotations
 
 import csv
 import json
+import os
+import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from pdem.analysis import statistics as st
 from pdem.analysis.piles import pile_geometry
-from pdem.app.study import StudyCase, run_study
+from pdem.app import study
+from pdem.app.errors import UsageError
+from pdem.app.sweep_members import MemberError, check_folder, member_doc, member_scene
+from pdem.scene import load_scene
+from pdem.scene.writer import dump_toml
 
 ROOT = Path(__file__).resolve().parents[1]
-DENSE_BOX = ROOT / "tests" / "scenes" / "dense_box.toml"
-SECTIONS = ["# pdem study", "## Setup", "## Stability", "## Cost: wall time and speed-up",
-            "## Maximum kinetic energy (the paper's Figure 2)", "## Snapshots", "## Angle of repose",
-            "## What the paper did not have", "## Files"]
+SMALL_PILE = ROOT / "tests" / "scenes" / "small_pile.toml"
+CASES = "initial=2.5e-5,reduction1-paper-dt=1e-4,reduction1=5e-5"
+DT = {"initial": 2.5e-5, "reduction1": 5e-5}
+SECTIONS = ["# pdem study paper", "## The paper's question", "## Members",
+            "## The pile over the seeds", "## Against initial",
+            "## What each step does to an impact", "## Maximum kinetic energy (the paper's Figure 2)",
+            "## Side views", "## Definitions", "## Files"]
+QUANTITIES = ("angle_of_repose", "packing_fraction", "time_to_rest", "final_max_kinetic_energy",
+              "wall_seconds", "particle_steps_per_second")
+
+
+def soft_pile(folder: Path, overlap: float = 0.2) -> Path:
+    """small_pile.toml with its file's moduli divided by 1000 and stiffness_reduction = 1, so
+    the study's R = 1, 10, 100 are the small pile at E / 1000, / 10^4, / 10^5; with
+    [stability] max_overlap_ratio = ``overlap`` (at E / 10^4 the landing spheres overlap about
+    5 % of their radius)."""
+    text = SMALL_PILE.read_text()
+    for a, b in (("380e9", "380e6"), ("154e9", "154e6"), ("70e9", "70e6"), ("28e9", "28e6"),
+                 ("stiffness_reduction = 1000", "stiffness_reduction = 1")):
+        assert a in text
+        text = text.replace(a, b)
+    if overlap is not None:
+        text += f"\n[stability]\nmax_overlap_ratio = {overlap}\n"
+    path = folder / "soft_pile.toml"
+    path.write_text(text)
+    return path
+
+
+def pdem(*args, cwd, timeout=600):
+    return subprocess.run([sys.executable, "-m", "pdem", *map(str, args)], cwd=cwd,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def read_csv(path):
+    with open(path, newline="") as fh:
+        return {r["key"]: r for r in csv.DictReader(fh)}
+
+
+def num(cell: str) -> float:
+    """A study.csv number; '' (not measured) is NaN."""
+    return float(cell) if cell != "" else float("nan")
 
 
 def is_png(path: Path) -> bool:
@@ -31,132 +79,306 @@ def is_png(path: Path) -> bool:
     return data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 5000
 
 
+def members(folder: Path, n: int) -> list:
+    return [json.loads((folder / f"seed{k}" / "member.json").read_text()) for k in range(n)]
+
+
 @pytest.fixture(scope="module")
-def short_study(tmp_path_factory):
-    out = tmp_path_factory.mktemp("study") / "report"
-    proc = subprocess.run([sys.executable, "-m", "pdem", "study", "paper", "--duration", "0.002",
-                           "--out", str(out)], capture_output=True, text=True, timeout=300,
-                          cwd=out.parent)
-    return proc, out
+def two_seeds(tmp_path_factory):
+    """A 2-seed study of the soft pile: initial, the refused paper step, reduction 1."""
+    root = tmp_path_factory.mktemp("study")
+    scene = soft_pile(root)
+    proc = pdem("study", "paper", "--scene", scene, "--cases", CASES, "--seeds", "2",
+                "--out", "s", cwd=root)
+    return proc, root / "s", scene
 
 
-def test_short_study_writes_the_report(short_study):
-    proc, out = short_study
+# ------------------------------------------------------------------------------------------
+# end to end
+# ------------------------------------------------------------------------------------------
+
+def test_two_seed_study_numbers_are_the_members(two_seeds):
+    proc, out, scene = two_seeds
     assert proc.returncode == 0, proc.stdout + proc.stderr
+    rows = read_csv(out / "study.csv")
+    assert list(rows) == ["initial", "reduction1-paper-dt", "reduction1"]
+    values = {}
+    for key, red in (("initial", 1), ("reduction1", 10)):
+        r = rows[key]
+        assert (r["seeds"], r["seeds_finished"], r["seeds_unstable"], r["missing"]) == ("2", "2", "0", "")
+        folder = out / "runs" / key
+        ms = members(folder, 2)
+        assert all(m["stable"] for m in ms)
+        scenes = [load_scene(folder / f"seed{k}" / "scene.toml") for k in range(2)]
+        assert [s.particles[0].seed for s in scenes] == [1, 2]
+        assert all(s.contact.stiffness_reduction == red and s.simulation.dt == DT[key]
+                   for s in scenes)
+        assert [m["steps"] for m in ms] == [int(round(0.5 / DT[key]))] * 2
+        for q in QUANTITIES:
+            ci = st.mean_ci([m[q] for m in ms])
+            assert num(r[f"{q}_mean"]) == pytest.approx(ci.mean, rel=1e-12, nan_ok=True), q
+            assert num(r[f"{q}_ci95"]) == pytest.approx(ci.half, rel=1e-9, nan_ok=True), q
+        ci = st.mean_ci([m["compartments"]["box"]["left_angle"] for m in ms])
+        assert float(r["box_left_angle_mean"]) == pytest.approx(ci.mean, rel=1e-12)
+        values[key] = ms
+    assert rows["initial"]["verdict"] == "reference"
+    d = st.welch([m["angle_of_repose"] for m in values["reduction1"]],
+                 [m["angle_of_repose"] for m in values["initial"]])
+    r1 = rows["reduction1"]
+    assert float(r1["angle_difference"]) == pytest.approx(d.diff, rel=1e-12)
+    assert float(r1["angle_difference_ci95"]) == pytest.approx(d.half, rel=1e-9)
+    detect = st.detectable_difference(d.se, d.df)
+    assert float(r1["angle_detectable_difference"]) == pytest.approx(detect, rel=1e-9)
+    assert r1["verdict"] == st.verdict(d.diff, d.half)
+    ratio = (np.mean([m["wall_seconds"] for m in values["initial"]])
+             / np.mean([m["wall_seconds"] for m in values["reduction1"]]))
+    assert float(r1["wall_time_ratio"]) == pytest.approx(ratio, rel=1e-9)
     text = (out / "report.md").read_text()
     for s in SECTIONS:
         assert s in text, s
-    assert "**Short look**" in text            # 0.002 s is far below the paper's 5 s
-    assert "too short to judge" in text        # the paper's dt has not met a contact yet
-    assert "![max kinetic energy](max_kinetic_energy.png)" in text
-    assert "![final state](snapshot_final.png)" in text
-    assert "snapshot_t0.50.png" not in text    # 0.5 s is beyond the duration
-    assert is_png(out / "max_kinetic_energy.png")
-    assert is_png(out / "snapshot_final.png")
-    assert not (out / "snapshot_t0.50.png").exists()
-
-
-def test_short_study_numbers(short_study):
-    proc, out = short_study
+    assert "Incomplete" not in text and "Short look" not in text
+    said = (f"a 10x stiffness reduction changes the angle of repose by {d.diff:+.2f} +- "
+            f"{d.half:.2f} deg (2 seeds each): "
+            + ("indistinguishable at 95 %." if abs(d.diff) <= d.half else "it differs at 95 %."))
+    assert said in text
+    assert f"These seeds detect a true difference of {detect:.2f} deg" in text
+    assert (f"It takes {ratio:.2f} times less wall time" if ratio >= 1
+            else f"It takes {1 / ratio:.2f} times more wall time") in text
+    for name in ("max_kinetic_energy.png", "snapshot_final.png"):
+        assert is_png(out / name), name
+        assert f"({name})" in text
     rec = json.loads((out / "study.json").read_text())
-    assert rec["ok"] is True and rec["duration"] == 0.002 and rec["ranks"] == 1
-    cases = {c["key"]: c for c in rec["cases"]}
-    assert list(cases) == ["initial", "reduction1", "reduction1-paper-dt"]
-    expect = {"initial": (1e-6, 1, 2000), "reduction1": (5e-6, 10, 400),
-              "reduction1-paper-dt": (1e-5, 10, 200)}
-    for key, (dt, red, steps) in expect.items():
-        c = cases[key]
-        assert c["status"] == "completed" and c["exit_code"] == 0
-        assert c["dt"] == pytest.approx(dt) and c["stiffness_reduction"] == red
-        assert c["steps"] == steps
-        assert c["simulated_time"] == pytest.approx(0.002)
-        assert c["wall_seconds"] > 0 and c["process_seconds"] > c["wall_seconds"]
-        assert c["estimated_full_seconds"] == pytest.approx(5.0 / dt / c["steps_per_second"])
-        # 2 ms of pouring: the fastest sphere is one of the first batch, inserted at t = 0 at
-        # 1 m/s downwards and accelerated by g since; it enters during the first step, so it
-        # misses up to one step of gravity (5e-5 relative in energy at dt = 1e-5 s)
-        m = 4000.0 * 4.0 / 3.0 * 3.141592653589793 * 0.003 ** 3
-        assert c["max_ke_final"] == pytest.approx(0.5 * m * (1.0 + 9.81 * 0.002) ** 2, rel=1e-4)
-        assert c["final_state"]["settled"] is False          # still in the air, no contacts
-        assert c["coordination_final"] == 0.0
-        left = c["angle_of_repose"]["compartments"]["left"]
-        assert left["bounds"] == [0.0, 0.2]
-        # after 2 ms only the first batches of the pour exist, in the 8 cm wide inlet: too
-        # narrow for two flanks, and the study says so instead of reporting an angle
-        assert "too few surface columns" in left["error"]
-        assert "too few particles" in c["angle_of_repose"]["compartments"]["right"]["error"]
-        assert (out / key / "run.log").read_text().count("done:") == 1
-    # the dt ratio the paper uses is 10 steps to 1, the reduction here 5 to 1
-    comp = rec["comparison"]
-    assert comp["reduction1"]["step_ratio"] == pytest.approx(5.0)
-    assert comp["reduction1-paper-dt"]["step_ratio"] == pytest.approx(10.0)
-    for key in ("reduction1", "reduction1-paper-dt"):
-        s = comp[key]["speedup_wall_per_simulated_second"]
-        w = cases["initial"]["wall_per_simulated_second"] / cases[key]["wall_per_simulated_second"]
-        assert s == pytest.approx(w) and s > 0
-    with open(out / "study.csv", newline="") as fh:
-        rows = list(csv.DictReader(fh))
-    assert [r["key"] for r in rows] == list(cases)
-    assert [int(r["steps"]) for r in rows] == [2000, 400, 200]
-    assert all(r["status"] == "completed" for r in rows)
+    assert rec["ok"] is True and rec["seeds"] == 2
+    assert [m["seed"] for m in rec["cases"][0]["members"]] == [0, 1]
+    # rounds: seed 0 of every case before seed 1 of any
+    log = proc.stdout
+    assert log.index("reduction1 seed 0") < log.index("initial seed 1")
 
 
-def test_unstable_case_is_a_finding_with_time_and_reason(tmp_path):
-    """A case stopped by the stability monitor (exit 3) is reported, not a failure."""
-    cases = [StudyCase("initial", "stable", str(DENSE_BOX), None, "test"),
-             StudyCase("reduction1-paper-dt", "far too large dt", str(DENSE_BOX), 1.4e-4, "test")]
-    lines = []
-    rec = run_study(tmp_path / "s", duration=0.02, cases=cases, log=lines.append)
-    assert rec["ok"] is True
-    bad = rec["cases"][1]
-    assert bad["status"] == "unstable" and bad["exit_code"] == 3
-    assert 0 < bad["stopped_at"] < 0.02
-    assert bad["simulated_time"] <= bad["stopped_at"] + 1e-12
-    assert "overlap" in bad["reason"]
-    text = (tmp_path / "s" / "report.md").read_text()
-    assert "is unstable.** pdem's stability monitor stopped it at t = " in text
-    assert f"{bad['stopped_at']:.4g}" in text
-    assert "unstable, stopped at t =" in text
-    good = rec["cases"][0]
-    assert good["status"] == "completed" and good["simulated_time"] == pytest.approx(0.02, rel=1e-3)
-    # dense_box: a plate at x = 0.08 splits the box [0, 0.12] in two compartments
-    comps = good["angle_of_repose"]["compartments"]
-    assert comps["left"]["bounds"] == [0.0, 0.08] and comps["right"]["bounds"] == [0.08, 0.12]
-    assert is_png(tmp_path / "s" / "snapshot_final.png")
-    assert any("unstable:" in ln for ln in lines)
+def test_refused_paper_step_is_reported_not_run(two_seeds):
+    from pdem.app.sweep_impacts import micro_benchmarks, start_up_refusal
+    from pdem.engine.impacts import benchmark_setup
+    proc, out, scene_path = two_seeds
+    assert proc.returncode == 0, proc.stderr
+    r = read_csv(out / "study.csv")["reduction1-paper-dt"]
+    assert (r["refused"], r["run"], r["seeds"], r["seeds_finished"]) == ("true", "false", "0", "0")
+    assert r["angle_of_repose_mean"] == "" and r["verdict"] == ""
+    assert not (out / "runs" / "reduction1-paper-dt").exists()
+    scene = load_scene(scene_path)
+    refusal = start_up_refusal(scene, 10, 1e-4)
+    assert refusal and r["refusal"] == refusal
+    micro = micro_benchmarks(benchmark_setup(scene), 10, 1e-4)
+    for c in ("restitution_pp", "restitution_error_pp", "restitution_pw", "elastic_energy_error"):
+        assert float(r[c]) == micro[c], c
+    text = (out / "report.md").read_text()
+    assert f"> {refusal}" in text
+    assert ("pdem's start-up check refuses this step, so it was not run (`--force` runs it); at "
+            f"1.5 m/s its head-on particle-particle impact comes back with e = "
+            f"{micro['restitution_pp']:.4g} for the requested 0.5") in text
+    assert "| reduction1-paper-dt | - | - | not run: refused at start-up" in text
 
 
-def test_failed_case_makes_the_study_fail(tmp_path):
-    cases = [StudyCase("initial", "missing", str(tmp_path / "nope.toml"), None, "test")]
-    rec = run_study(tmp_path / "s", duration=0.001, cases=cases, log=lambda *a: None)
-    assert rec["ok"] is False and rec["cases"][0]["status"] == "failed"
-    assert "nope.toml" in rec["cases"][0]["reason"]
-    assert "FAILED" in (tmp_path / "s" / "report.md").read_text()
+# ------------------------------------------------------------------------------------------
+# missing members, adoption, resumption
+# ------------------------------------------------------------------------------------------
+
+def test_report_with_missing_members_and_adopted_folders(two_seeds, tmp_path):
+    """Adopted folders: a finished `pdem run` folder without member.json (its scene.toml
+    written by hand) is read, a folder whose diagnostics were just written is left alone as
+    running, a stopped one is listed (--no-run) and then continued; the report says what is
+    missing and its numbers are the finished members' only."""
+    proc, out, scene = two_seeds
+    assert proc.returncode == 0, proc.stderr
+    runs = tmp_path / "runs"
+    shutil.copytree(out / "runs" / "initial", runs / "initial")
+    shutil.copytree(out / "runs" / "reduction1", runs / "r10")
+    hand = runs / "initial" / "seed1"
+    (hand / "member.json").unlink()
+    text = (hand / "scene.toml").read_text()
+    assert "\nseed = 2\n" in text
+    (hand / "scene.toml").write_text("# started by hand\n" + text.replace("seed = 2", "seed = 2  # 1 + k"))
+    old = time.time() - 600
+    os.utime(hand / "diagnostics.csv", (old, old))
+    busy = runs / "initial" / "seed2"
+    busy.mkdir()
+    (busy / "scene.toml").write_text(dump_toml(member_doc(str(scene), 1, 2.5e-5, 2)))
+    lines = (runs / "initial" / "seed0" / "diagnostics.csv").read_text().splitlines()
+    (busy / "diagnostics.csv").write_text("\n".join(lines[:100]) + "\n")
+    stopped = runs / "r10" / "seed2"
+    stopped.mkdir()
+    (stopped / "scene.toml").write_text(dump_toml(member_doc(str(scene), 10, 5e-5, 2)))
+    part = pdem("run", stopped / "scene.toml", "--out", stopped, "--duration", "0.1", cwd=tmp_path)
+    assert part.returncode == 0, part.stderr
+    os.utime(stopped / "diagnostics.csv", (old, old))
+    before = {p: p.stat().st_mtime for p in runs.rglob("*") if p.suffix != ".json"}
+    adopt = ["--adopt", f"initial={runs / 'initial'}", "--adopt", f"reduction1={runs / 'r10'}"]
+    rep = pdem("study", "paper", "--scene", scene, "--cases", CASES, "--seeds", "3", *adopt,
+               "--no-run", "--out", "rep", cwd=tmp_path)
+    assert rep.returncode == 0, rep.stdout + rep.stderr
+    assert not (tmp_path / "rep" / "runs").exists()
+    assert {p: p.stat().st_mtime for p in runs.rglob("*") if p.suffix != ".json"} == before
+    assert not (hand / "member.json").exists() and not (busy / "member.json").exists()
+    rows, full = read_csv(tmp_path / "rep" / "study.csv"), read_csv(out / "study.csv")
+    assert rows["initial"]["missing"] == "seed 2: running"
+    assert rows["reduction1"]["missing"] == "seed 2: stopped"
+    for key in ("initial", "reduction1"):
+        assert (rows[key]["seeds"], rows[key]["seeds_finished"]) == ("3", "2")
+        for c in ("angle_of_repose_mean", "angle_of_repose_ci95", "packing_fraction_mean",
+                  "angle_difference", "verdict"):
+            assert rows[key][c] == full[key][c], (key, c)
+    text = (tmp_path / "rep" / "report.md").read_text()
+    assert "**Incomplete: 4 of 6 member(s) have finished.**" in text
+    assert "seed 2: running elsewhere (at t = " in text and "| **2 of 3** |" in text
+    assert "seed 2: stopped at t = 0.1 s of 0.5 s; the next run of the study continues it" in text
+    assert "--no-run: nothing was run" in text
+    # without --no-run: the hand folder is read (now recorded), the running one left alone,
+    # the stopped one continued from its checkpoint
+    os.utime(busy / "diagnostics.csv")
+    again = pdem("study", "paper", "--scene", scene, "--cases", CASES, "--seeds", "3", *adopt,
+                 "--out", "rep", cwd=tmp_path)
+    assert again.returncode == 0, again.stdout + again.stderr
+    assert again.stdout.count("(done before)") == 4
+    assert (hand / "member.json").is_file() and not (busy / "member.json").exists()
+    assert (busy / "diagnostics.csv").read_text().count("\n") == 100
+    assert "restart from" in (stopped / "run.log").read_text()
+    assert json.loads((stopped / "member.json").read_text())["steps"] == 10000
+    rows = read_csv(tmp_path / "rep" / "study.csv")
+    assert (rows["reduction1"]["seeds_finished"], rows["reduction1"]["missing"]) == ("3", "")
+    assert rows["initial"]["missing"] == "seed 2: running"
+    assert "**Incomplete: 5 of 6 member(s) have finished.**" in (tmp_path / "rep" / "report.md").read_text()
 
 
-def test_sandpile_geometry():
-    from pdem.scene import load_scene
-    geo = pile_geometry(load_scene("sandpile"))
-    assert geo["long_axis"] == 0 and geo["up_axis"] == 2
-    assert [c["bounds"] for c in geo["compartments"]] == [(0.0, 0.2), (0.2, 0.3)]
-    assert geo["compartments"][0]["name"] == "left of the baffle"
+def test_a_folder_of_another_scene_stops_the_study(tmp_path):
+    scene = soft_pile(tmp_path)
+    foreign = tmp_path / "foreign" / "seed0"
+    foreign.mkdir(parents=True)
+    (foreign / "scene.toml").write_text(dump_toml(member_doc(str(scene), 1, 2.5e-5, 5)))
+    out = pdem("study", "paper", "--scene", scene, "--cases", "initial=2.5e-5",
+               "--adopt", f"initial={foreign.parent}", "--out", "o", cwd=tmp_path)
+    assert out.returncode == 2, out.stdout + out.stderr
+    assert str(foreign) in out.stderr and "different scene" in out.stderr
+    assert not (tmp_path / "o").exists() and sorted(os.listdir(foreign)) == ["scene.toml"]
+
+
+def test_hand_written_sandpile_members_are_adopted(tmp_path):
+    """The full-stiffness members started by hand from sandpile-full's text (seed = 1 + k,
+    checkpoint_interval added; for reduction 1 the dt and stiffness_reduction lines edited)
+    hold the study's members: initial (R 1, 1e-6 s) and reduction1 (R 10, 5e-6 s)."""
+    from pdem.scene import embedded_scene_text
+    base = embedded_scene_text("sandpile-full")
+    assert "\nseed = 1\n" in base and "\ndt = 1e-6 " in base
+    for key, red, dt in (("initial", 1, 1e-6), ("reduction1", 10, 5e-6)):
+        for k in range(3):
+            text = base.replace("\nseed = 1\n", f"\nseed = {1 + k}\n").replace(
+                "\n[output]\n", "\n[output]\ncheckpoint_interval = 0.1\n")
+            if red != 1:
+                text = text.replace("\ndt = 1e-6 ", "\ndt = 5e-6 ").replace(
+                    "\nstiffness_reduction = 1 ", "\nstiffness_reduction = 10 ")
+            folder = tmp_path / key / f"seed{k}"
+            folder.mkdir(parents=True)
+            (folder / "scene.toml").write_text(text)
+            check_folder(folder, member_scene(member_doc("sandpile-full", red, dt, k), folder))
+            with pytest.raises(MemberError, match="different scene"):
+                check_folder(folder, member_scene(member_doc("sandpile-full", red, dt, k + 1),
+                                                  folder))
+
+
+def test_forced_paper_step_runs_and_an_unstable_member_is_a_finding(tmp_path):
+    """With --force the refused step runs (pdem run --force); at the pile's default overlap
+    limit the monitor stops it: reported with its time and reason, not a failure."""
+    scene = soft_pile(tmp_path, overlap=None)
+    out = pdem("study", "paper", "--scene", scene, "--cases", "reduction1-paper-dt=1e-4",
+               "--force", "--out", "o", cwd=tmp_path)
+    assert out.returncode == 0, out.stdout + out.stderr
+    member = tmp_path / "o" / "runs" / "reduction1-paper-dt" / "seed0"
+    assert "--force" in (member / "run.log").read_text().splitlines()[0]
+    m = json.loads((member / "member.json").read_text())
+    assert m["stable"] is False and "overlap" in m["reason"]
+    row = read_csv(tmp_path / "o" / "study.csv")["reduction1-paper-dt"]
+    assert (row["refused"], row["run"], row["seeds_finished"], row["seeds_unstable"]) == \
+        ("true", "true", "1", "1")
+    text = (tmp_path / "o" / "report.md").read_text()
+    assert "every finished member (1) was stopped as unstable; no pile to compare." in text
+    assert f"- reduction1-paper-dt seed 0 unstable: stopped as unstable: {m['reason']}" in text
+    assert "This study has no \"initial\" case" in text
+
+
+def test_a_failed_member_makes_the_study_fail(tmp_path):
+    scene = soft_pile(tmp_path)
+    folder = tmp_path / "o" / "runs" / "initial" / "seed0"
+    folder.mkdir(parents=True)
+    (folder / "scene.toml").write_text(dump_toml(member_doc(str(scene), 1, 2.5e-5, 0)))
+    (folder / "checkpoint.h5").write_bytes(b"not a checkpoint")
+    out = pdem("study", "paper", "--scene", scene, "--cases", "initial=2.5e-5", "--out", "o",
+               cwd=tmp_path)
+    assert out.returncode == 1, out.stdout + out.stderr
+    text = (tmp_path / "o" / "report.md").read_text()
+    assert "- initial seed 0 failed: " in text and "--restart" in text
+    assert read_csv(tmp_path / "o" / "study.csv")["initial"]["missing"] == "seed 0: failed"
+    assert json.loads((tmp_path / "o" / "study.json").read_text())["ok"] is False
+
+
+# ------------------------------------------------------------------------------------------
+# the cases' steps
+# ------------------------------------------------------------------------------------------
+
+def test_accepted_steps_of_the_paper_sandpile():
+    """reduction 1's largest accepted step is the embedded sandpile's 5e-6 s; reduction 2's is
+    1e-5 s; the paper's 1e-5 s at reduction 1 is refused."""
+    scene = load_scene("sandpile-full")
+    cases = study.parse_cases("reduction1-paper-dt,reduction1,reduction2")
+    plans = {p["key"]: p for p in study.plan_cases(scene, cases, log=lambda *a: None)}
+    assert plans["reduction1"]["dt"] == load_scene("sandpile").simulation.dt == 5e-6
+    s = plans["reduction1"]["search"]
+    assert s["start"] == 1e-5 and 5e-6 <= s["bisection"] < 6e-6 and s["refusal"]
+    assert plans["reduction2"]["dt"] == 1e-5
+    assert plans["reduction2"]["search"]["start"] == pytest.approx(1e-5 * 10 ** 0.5)
+    assert 1e-5 <= plans["reduction2"]["search"]["bisection"] < 2e-5
+    assert not plans["reduction1"]["refusal"] and not plans["reduction2"]["refusal"]
+    paper = plans["reduction1-paper-dt"]
+    assert paper["dt"] == 1e-5 and "mis-resolves" in paper["refusal"]
+    assert paper["micro"]["restitution_error_pp"] > 0.1
+    assert "rounded down to 5e-06 s" in plans["reduction1"]["dt_source"]
+
+
+@pytest.mark.parametrize("x,expect", [(5.33e-6, 5e-6), (5e-6, 5e-6), (1e-5, 1e-5),
+                                      (1.33e-5, 1e-5), (9.99e-5, 9e-5), (1.0, 1.0),
+                                      (0.000102, 1e-4), (2.9999e-3, 2e-3)])
+def test_round_down(x, expect):
+    assert study.round_down(x) == expect
+
+
+def test_parse_cases():
+    keys = [c.key for c in study.parse_cases(None)]
+    assert keys == ["initial", "reduction1-paper-dt", "reduction1", "reduction2"]
+    chosen = study.parse_cases("reduction2, initial=2e-6")
+    assert [(c.key, c.reduction, c.dt) for c in chosen] == [("initial", 1.0, 2e-6),
+                                                            ("reduction2", 100.0, None)]
+    for bad, needle in (("bogus", "unknown case 'bogus'"), ("initial=x", "not a step"),
+                        ("initial=-1e-6", "positive"), (" , ", "no case")):
+        with pytest.raises(UsageError, match=needle):
+            study.parse_cases(bad)
 
 
 @pytest.mark.parametrize("args,needle", [
-    (["--cases", "bogus"], "unknown case(s) bogus"),
+    (["--cases", "bogus"], "unknown case 'bogus'"),
     (["--duration", "-1"], "--duration"),
     (["--ranks", "0"], "--ranks"),
+    (["--seeds", "0"], "--seeds"),
+    (["--rest-ke", "0"], "--rest-ke"),
+    (["--adopt", "nodir"], "CASE=DIR"),
+    (["--cases", "initial", "--adopt", "reduction2=d"], "no such case"),
 ])
-def test_bad_options_exit_2(tmp_path, args, needle):
-    out = subprocess.run([sys.executable, "-m", "pdem", "study", "paper", *args, "--out", "o"],
-                         capture_output=True, text=True, cwd=tmp_path, timeout=60)
-    assert out.returncode == 2, out.stderr
-    assert needle in out.stderr and "Traceback" not in out.stderr
+def test_bad_options_exit_2(tmp_path, capsys, args, needle):
+    from pdem.app import cli
+    assert cli.main(["study", "paper", *args, "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and "Traceback" not in err
     assert not (tmp_path / "o").exists()
 
 
 def test_study_under_an_mpi_launcher_exits_2(tmp_path, monkeypatch, capsys):
-    """The study starts its cases under mpiexec itself (--ranks); started under one, it refuses."""
+    """The study starts its members under mpiexec itself (--ranks); started under one, it refuses."""
     from pdem.app import cli
     monkeypatch.setenv("PMI_SIZE", "2")
     assert cli.main(["study", "paper", "--out", str(tmp_path / "o")]) == 2
@@ -168,13 +390,20 @@ def test_reproduce_paper_wrapper_help():
     out = subprocess.run([sys.executable, str(ROOT / "scripts" / "reproduce_paper.py"), "--help"],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
-    assert "--duration" in out.stdout and "--ranks" in out.stdout and "--out" in out.stdout
+    for opt in ("--duration", "--ranks", "--out", "--seeds", "--adopt", "--cases", "--no-run"):
+        assert opt in out.stdout, opt
+
+
+def test_sandpile_geometry():
+    geo = pile_geometry(load_scene("sandpile"))
+    assert geo["long_axis"] == 0 and geo["up_axis"] == 2
+    assert [c["bounds"] for c in geo["compartments"]] == [(0.0, 0.2), (0.2, 0.3)]
+    assert geo["compartments"][0]["name"] == "left of the baffle"
 
 
 def test_first_landing_time_matches_the_first_floor_contact():
-    """The report's "first spheres land at t" (free fall, h = v0 t + g t^2 / 2) against the step
-    at which the embedded pour scene's first wall contact appears in the simulation."""
-    from pdem.scene import load_scene
+    """The first spheres' landing time (free fall, h = v0 t + g t^2 / 2) against the step at
+    which the embedded pour scene's first wall contact appears in the simulation."""
     from pdem.engine.simulation import Simulation
     from pdem.analysis.piles import first_landing_time
 

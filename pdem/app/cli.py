@@ -24,7 +24,8 @@ from pdem.app.errors import (EXIT_ERROR, EXIT_INPUT, EXIT_SIGINT, EXIT_STATUS_HE
 PLUGIN_COMMANDS = {
     "plot": ("pdem.app.plot", "redraw kinetic_energy.png of one or more run folders (overlay)"),
     "sweep": ("pdem.app.sweep", "measure the speed-accuracy trade over stiffness reductions and time steps"),
-    "study": ("pdem.app.study", "reproduce the paper's comparison (initial vs reduction 1)"),
+    "study": ("pdem.app.study", "the paper's question over seeds: what a 10x and 100x stiffness "
+                                "reduction change in the pile, against the scatter"),
     "export": ("pdem.app.export", "write a frame of a run as a LAMMPS/LIGGGHTS data file or a CSV"),
 }
 

@@ -149,7 +149,7 @@ def add_arguments(parser) -> None:
                           "without --force), reduction 1 and reduction 2 (R 10, 100) at the "
                           "largest accepted step, --seeds times each (resumable sweep members), "
                           "and write report.md, study.csv and pictures: angle of repose, "
-                          "packing, time to rest, wall time, each with its 95 %% interval, and "
+                          "packing, time to rest, wall time, each with its 95 % interval, and "
                           "the Welch difference to initial with a verdict.")
     parser.add_argument("which", choices=["paper"], help="the study to run (paper: the reference study)")
     parser.add_argument("--scene", default="sandpile-full",
@@ -349,6 +349,7 @@ def _member(plan, k, base: Path, *, source, duration, end, ranks, force, run, re
             entry.update(state="not started", note="not started")
         return entry
     entry["numbers"] = m
+    entry["resumed"] = m.get("resumed", "")
     entry["state"] = "finished" if m.get("stable", True) else "unstable"
     entry["note"] = "" if m.get("stable", True) else f"stopped as unstable: {m.get('reason', '')}"
     return entry
@@ -426,7 +427,8 @@ def run_study(source: str, cases, out_dir: Path, *, seeds: int = 1, duration=Non
             log(f"study: {p['key']} seed {k} ...")
             m = _member(p, k, bases[p["key"]], source=source, duration=duration, end=end,
                         ranks=ranks, force=force, run=run, rest=rest_threshold, log=log)
-            log(f"  seed {k}: {m['state']}" + (f" ({m['note']})" if m["note"] else ""))
+            log(f"  seed {k}: {m['note'] or m['state']}"
+                + (" (done before)" if m.get("resumed") == "done" else ""))
             p["members"].append(m)
         record = write_outputs(out_dir, plans, scene, seeds=seeds, duration=end, ranks=ranks,
                                run=run, force=force, command=command, rest=rest_threshold,

@@ -164,16 +164,16 @@ def answers(record: dict) -> list:
         if not p.get("stats"):
             out.append(f"{head}: no member has finished yet.")
             continue
-        if ref is None or not ref.get("stats") or c is None:
-            continue
         if p["finished"] == p["unstable"]:
             out.append(f"{head}: every finished member ({p['finished']}) was stopped as "
                        "unstable; no pile to compare."
                        + (f" pdem refuses this step at start-up; {_impact_sentence(p)}."
                           if p["refusal"] else ""))
             continue
+        if ref is None or not ref.get("stats") or c is None:
+            continue
         factor = p["reduction"] / ref["reduction"]
-        seeds = (f"{c['n']} seeds each" if c["n"] == c["n_reference"]
+        seeds = (f"{c['n']} seed{'s' if c['n'] != 1 else ''} each" if c["n"] == c["n_reference"]
                  else f"{c['n']} and {c['n_reference']} seeds")
         if not math.isfinite(c["difference"]):
             text = f"{head}: the angle of repose was not measured on every side, no difference."
@@ -241,6 +241,8 @@ def _pile_section(record: dict) -> list:
     L.append("| case | n | " + " | ".join(lab for _, lab, _ in QUANTITIES) + " | "
              + " | ".join(f"{k}: angle (left / right flank) [deg], packing" for k in comps) + " |")
     L.append("|---|---|" + "---|" * (len(QUANTITIES) + len(comps)))
+    if not any(p.get("stats") for p in record["cases"]):
+        return L[:3] + ["(no finished member yet)", ""]
     for p in record["cases"]:
         if not p.get("stats"):
             continue
@@ -260,6 +262,8 @@ def _pile_section(record: dict) -> list:
           "| case | angle - initial [deg] | detectable [deg] | verdict | "
           + " | ".join(f"{k} angle - initial [deg]" for k in comps) + " | wall-time ratio |",
           "|---|---|---|---|" + "---|" * (len(comps) + 1)]
+    if not any(p.get("comparison") for p in record["cases"]):
+        L += ["(nothing to compare: \"initial\" and another case need a finished member each)"]
     for p in record["cases"]:
         c = p.get("comparison") or {}
         if not c:
