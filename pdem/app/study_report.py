@@ -236,8 +236,9 @@ def _pile_section(record: dict) -> list:
     comps = record["compartments"]
     L = ["## The pile over the seeds", "",
          "Mean +- the 95 % half-width over the finished, stable members (Student t, df = n - 1; "
-         "one member: no half-width). The last frame of each member; angle: the mean of the two "
-         "flank angles of the main compartment's pile (the one holding the most particles).", ""]
+         "one member: no half-width). The last frame of each member; angle: the mean of the "
+         "flank angles of the main compartment's pile (the one holding the most particles; "
+         "one flank where the pile leans on a wall or the baffle, \"-\" for the other).", ""]
     L.append("| case | n | " + " | ".join(lab for _, lab, _ in QUANTITIES) + " | "
              + " | ".join(f"{k}: angle (left / right flank) [deg], packing" for k in comps) + " |")
     L.append("|---|---|" + "---|" * (len(QUANTITIES) + len(comps)))
