@@ -26,25 +26,24 @@ from pdem.analysis.piles import frame_index, pile_geometry, read_frame
 from pdem.analysis.tradeoff import is_nan, pareto_front
 from pdem.io import read_diagnostics
 
-__all__ = ["legible_log_axis", "plot", "plot_angle", "plot_pareto", "plot_kinetic_energy",
-           "plot_piles"]
+__all__ = ["legible_log_axis", "plot", "plot_angle", "plot_pareto", "kinetic_energy_bands",
+           "plot_kinetic_energy", "plot_piles"]
 
 MARKERS = "osD^v<>p*h"
 
 
-def _figure(width: float, height: float):
-    import matplotlib
-    matplotlib.use("Agg")
+def figure(width: float, height: float, layout=None):
+    """A matplotlib Figure of ``width`` x ``height`` inches on the Agg canvas (no display)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
-    fig = Figure(figsize=(width, height))
+    fig = Figure(figsize=(width, height), layout=layout)
     FigureCanvasAgg(fig)
     return fig
 
 
 def _axes(width: float, height: float):
     """A figure of ``width`` x ``height`` inches with one axes: ``(fig, ax)``."""
-    fig = _figure(width, height)
+    fig = figure(width, height)
     return fig, fig.add_subplot(1, 1, 1)
 
 
@@ -184,14 +183,17 @@ def plot_pareto(rows: list, path: Path) -> bool:
                    title="cost against accuracy of the pile")
 
 
-def plot_kinetic_energy(rows: list, path: Path) -> bool:
-    """``kinetic_energy.png`` (see the module docstring); False without any diagnostics."""
+def kinetic_energy_bands(groups: list, path: Path, title: str) -> bool:
+    """The paper's Figure 2 of several groups of runs overlaid: ``groups`` is ``[(label,
+    [diagnostics.csv paths])]``; per group the median over its runs of the largest particle
+    kinetic energy at the first run's diagnostics times (a line) and, for two runs or more, the
+    band from the smallest to the largest. Files that do not exist are left out; False when no
+    group has any."""
     fig, ax = _axes(8.0, 5.0)
     drawn = False
-    for k, r in enumerate(_run(rows)):
+    for k, (label, paths) in enumerate(groups):
         series = []
-        for seed in range(r["seeds"]):
-            csv_path = r["_folder"] / f"seed{seed}" / "diagnostics.csv"
+        for csv_path in paths:
             if csv_path.is_file():
                 d = read_diagnostics(csv_path)
                 series.append((np.asarray(d["time"]), np.asarray(d["max_kinetic_energy"])))
@@ -201,16 +203,22 @@ def plot_kinetic_energy(rows: list, path: Path) -> bool:
         ke = np.array([np.interp(t, s[0], s[1]) for s in series])
         ke = np.where(ke > 0, ke, np.nan)      # no particle yet: nothing to draw on a log axis
         color = f"C{k % 10}"
-        ax.plot(t, np.median(ke, axis=0), color=color, lw=1, label=_label(r))
+        ax.plot(t, np.median(ke, axis=0), color=color, lw=1, label=label)
         if len(series) > 1:
             ax.fill_between(t, ke.min(axis=0), ke.max(axis=0), color=color, alpha=0.2, lw=0)
         drawn = True
     if not drawn:
         return False
     return _finish(fig, ax, path, log="y", xlabel="time [s]",
-                   ylabel="largest particle kinetic energy [J]",
-                   title="maximum kinetic energy (line: median over the seeds; band: min to max)",
-                   legend_size=7)
+                   ylabel="largest particle kinetic energy [J]", title=title, legend_size=7)
+
+
+def plot_kinetic_energy(rows: list, path: Path) -> bool:
+    """``kinetic_energy.png`` (see the module docstring); False without any diagnostics."""
+    groups = [(_label(r), [r["_folder"] / f"seed{seed}" / "diagnostics.csv"
+                           for seed in range(r["seeds"])]) for r in _run(rows)]
+    return kinetic_energy_bands(groups, path, "maximum kinetic energy (line: median over the "
+                                              "seeds; band: min to max)")
 
 
 def plot_piles(rows: list, scene, path: Path) -> bool:
@@ -228,7 +236,7 @@ def plot_piles(rows: list, scene, path: Path) -> bool:
     long_, up = geo["long_axis"], geo["up_axis"]
     cols = min(3, len(shown))
     nrow = math.ceil(len(shown) / cols)
-    fig = _figure(4.5 * cols, 2.6 * nrow)
+    fig = figure(4.5 * cols, 2.6 * nrow)
     top = max(float(np.max(fr["position"][:, up] + fr["radius"])) for _, fr in shown)
     lo = min(c["bounds"][0] for c in geo["compartments"])
     hi = max(c["bounds"][1] for c in geo["compartments"])

@@ -13,13 +13,12 @@ __all__ = ["plot_kinetic_energy"]
 
 def _import_pyplot():
     try:
-        import matplotlib
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
     except ImportError as exc:
         raise RuntimeError(
             "plot_kinetic_energy needs matplotlib (pip install matplotlib)"
         ) from exc
-    from matplotlib.figure import Figure
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
 
     return Figure, FigureCanvasAgg
 
