@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from pdem.engine.generate import build_particles
-from pdem.engine.packings import particle_kinds
+from pdem.engine.packings import kind_counts
 from pdem.io import XdmfParticleWriter
 from pdem.io.packing import (PackingError, read_csv_packing, read_lammps_data, read_pdem_frame,
                              write_csv_packing, write_lammps_data)
@@ -277,7 +277,7 @@ def test_lammps_particles_are_loaded_exactly(tmp_path):
     assert np.array_equal(a["angular_velocity"][:4], p["omega"])
     assert a["radius"].tolist() == [R] * 4 + [0.002]
     assert a["material"].tolist() == [0, 1, 0, 1, 0] and a["gid"].tolist() == [0, 1, 2, 3, 4]
-    assert particle_kinds(s) == {("alumina", R): 2, ("glass", R): 2, ("alumina", 0.002): 1}
+    assert kind_counts(s) == {("alumina", R): 2, ("glass", R): 2, ("alumina", 0.002): 1}
 
 
 def test_polydisperse_kinds_are_the_extremes(tmp_path):
@@ -287,7 +287,7 @@ def test_polydisperse_kinds_are_the_extremes(tmp_path):
     p["density"][:] = 4000.0
     write_lammps_data(tmp_path / "bed.data", p, (0, 0, -0.01), (0.1, 0.1, 0.1))
     s = scene_with(tmp_path, F + 'material = "alumina"')
-    assert particle_kinds(s) == {("alumina", 0.002): 4, ("alumina", 0.003): 4}
+    assert kind_counts(s) == {("alumina", 0.002): 4, ("alumina", 0.003): 4}
 
 
 @pytest.mark.parametrize("change, block, needles", [

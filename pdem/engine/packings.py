@@ -5,7 +5,7 @@ its types mapped to the scene's materials and every value checked against the sc
 ``velocity``, ``angular_velocity`` (N, 3) f8, ``radius`` (N,) f8 and ``material`` (N,) i4
 (index into ``scene.materials``), in the order of the file's reader (ascending file id, or
 CSV row order without an id column). :func:`pdem.engine.generate.build_particles` places them
-in declaration order with the other blocks. ``particle_kinds(scene)`` counts the
+in declaration order with the other blocks. ``kind_counts(scene)`` counts the
 (material, radius) kinds of all blocks, the start-up impact check's input.
 
 Checks (``SceneError`` naming the scene file, ``particles[i].file``, the packing file and the
@@ -139,7 +139,7 @@ def load_file_blocks(scene) -> dict:
             if blk.file is not None}
 
 
-def particle_kinds(scene) -> dict:
+def kind_counts(scene) -> dict:
     """``{(material name, radius): count}`` over the scene's blocks and inlets. A file block
     counts as its smallest and its largest sphere per material (the extremes of the contact
     durations a start-up impact check must cover), each with the material's count."""

@@ -55,7 +55,7 @@ from dataclasses import dataclass
 from typing import Optional
 
 from pdem.engine import impacts
-from pdem.engine.packings import particle_kinds
+from pdem.engine.packings import kind_counts
 from pdem.scene import MIN_DT_FRACTION, Interaction, Material, SceneError
 
 # Onset of contact within a step, as the fraction of a step of travel beyond 2 steps at which
@@ -112,7 +112,7 @@ def contact_pairs(scene) -> list:
     """Every :class:`ContactPair` the scene can produce (see the module docstring)."""
     mats = {m.name: m for m in scene.materials}
     inter = {it.materials: it for it in scene.interactions}
-    counts = particle_kinds(scene)
+    counts = kind_counts(scene)
     kinds = sorted(counts)
     pairs = []
     for a, (ma, ra) in enumerate(kinds):
