@@ -72,7 +72,8 @@ def test_verdict_at_its_edges():
     assert st.verdict(math.nextafter(1.0, 2.0), 1.0) == "differs by +1.00 +- 1.00 deg"
     assert st.verdict(-2.5, 0.75) == "differs by -2.50 +- 0.75 deg"
     assert st.verdict(0.1, 0.0) == "differs by +0.10 +- 0.00 deg"
-    assert st.verdict(0.3, math.nan).startswith("differs by +0.30 deg; scatter not measured")
+    assert st.verdict(0.3, math.nan) == ("no verdict: +0.30 deg apart, scatter not measured "
+                                         "(needs 2 seeds or more)")
     assert st.verdict(math.nan, 1.0) == "not measured"
 
 

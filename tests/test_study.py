@@ -142,8 +142,10 @@ def test_two_seed_study_numbers_are_the_members(two_seeds):
             + ("indistinguishable at 95 %." if abs(d.diff) <= d.half else "it differs at 95 %."))
     assert said in text
     assert f"These seeds detect a true difference of {detect:.2f} deg" in text
-    assert (f"It takes {ratio:.2f} times less wall time" if ratio >= 1
-            else f"It takes {1 / ratio:.2f} times more wall time") in text
+    steps = DT["reduction1"] / DT["initial"]
+    assert (f"It takes {steps:.3g} times fewer steps"
+            + (f" and {ratio:.2f} times less wall time" if ratio >= 1
+               else f" and {1 / ratio:.2f} times more wall time")) in text
     for name in ("max_kinetic_energy.png", "snapshot_final.png"):
         assert is_png(out / name), name
         assert f"({name})" in text

@@ -151,12 +151,14 @@ def welch(a, b, level: float = 0.95) -> Difference:
 
 
 def verdict(diff: float, half: float, unit: str = "deg", level: float = 0.95) -> str:
-    """"indistinguishable at 95 %" when |diff| <= half, else "differs by X +- Y unit"."""
+    """"indistinguishable at 95 %" when |diff| <= half, else "differs by X +- Y unit"; without
+    a half-width (one seed on a side) no verdict, only the difference."""
     pct = f"{100 * level:g} %"
     if not math.isfinite(diff):
         return "not measured"
     if not math.isfinite(half):
-        return f"differs by {diff:+.2f} {unit}; scatter not measured (needs 2 seeds or more)"
+        return (f"no verdict: {diff:+.2f} {unit} apart, scatter not measured "
+                "(needs 2 seeds or more)")
     if abs(diff) <= half:
         return f"indistinguishable at {pct}"
     return f"differs by {diff:+.2f} +- {half:.2f} {unit}"

@@ -188,12 +188,16 @@ def answers(record: dict) -> list:
             text = (f"{head}: a {factor:g}x stiffness reduction changes the angle of repose by "
                     f"{c['difference']:+.2f} deg ({seeds}); the seed-to-seed scatter is not "
                     "measured, so this cannot be set against it (run with --seeds 2 or more).")
+        # the step count is the cost that does not depend on what else the machine was doing
+        text += f" It takes {p['dt'] / ref['dt']:.3g} times fewer steps"
         ratio = p["comparison"].get("wall_time_ratio", math.nan)
         if math.isfinite(ratio) and ratio > 0:
-            text += (f" It takes {ratio:.2f} times less wall time" if ratio >= 1 else
-                     f" It takes {1 / ratio:.2f} times more wall time") + (
+            text += (f" and {ratio:.2f} times less wall time" if ratio >= 1 else
+                     f" and {1 / ratio:.2f} times more wall time") + (
                 f" ({duration(_stat(p, 'wall_seconds_mean'))} against "
-                f"{duration(_stat(ref, 'wall_seconds_mean'))} per member).")
+                f"{duration(_stat(ref, 'wall_seconds_mean'))} per member; wall times compare "
+                "only between members that ran alone on the same machine)")
+        text += "."
         if p.get("unstable"):
             text += (f" {p['unstable']} of its {p['finished']} finished member(s) were stopped "
                      "as unstable (no pile: left out of the numbers).")
