@@ -45,6 +45,19 @@ def positive(name: str, value, allow_none: bool = True):
     return value
 
 
+def check_member_options(args) -> None:
+    """The options the sweep and the study share for their members: ``--duration`` (None or
+    positive), ``--ranks`` and ``--seeds`` (>= 1), ``--rest-ke`` (a positive energy [J]);
+    else :class:`UsageError`."""
+    positive("duration", args.duration)
+    if args.ranks < 1:
+        raise UsageError(f"--ranks = {args.ranks}: must be >= 1")
+    if args.seeds < 1:
+        raise UsageError(f"--seeds = {args.seeds}: must be >= 1")
+    if not (math.isfinite(args.rest_ke) and args.rest_ke > 0):
+        raise UsageError(f"--rest-ke = {args.rest_ke}: must be a positive energy [J]")
+
+
 def agree(comm, work):
     """Run ``work()`` on this rank and let every rank know how every other rank fared before
     any goes on: one allgather of (exit status, message) or None per rank. Where a step can

@@ -69,7 +69,7 @@ from pdem import __version__
 from pdem.analysis.piles import pile_geometry
 from pdem.analysis.statistics import detectable_difference, mean_ci, verdict, welch
 from pdem.analysis.tradeoff import summarize_members
-from pdem.app.errors import EXIT_ERROR, EXIT_OK, UsageError, positive
+from pdem.app.errors import EXIT_ERROR, EXIT_OK, UsageError, check_member_options
 from pdem.app.launch import mpiexec_path
 from pdem.app.sweep import SweepError, parse_adopt
 from pdem.app.sweep_impacts import micro_benchmarks, start_up_refusal, suggested_step
@@ -218,13 +218,7 @@ def main(args, out, comm_factory) -> int:
 
     if (launcher_size() or 1) > 1:
         raise UsageError("run `pdem study` without mpiexec; --ranks N runs each member on N ranks")
-    positive("duration", args.duration)
-    if args.ranks < 1:
-        raise UsageError(f"--ranks = {args.ranks}: must be >= 1")
-    if args.seeds < 1:
-        raise UsageError(f"--seeds = {args.seeds}: must be >= 1")
-    if not (math.isfinite(args.rest_ke) and args.rest_ke > 0):
-        raise UsageError(f"--rest-ke = {args.rest_ke}: must be a positive energy [J]")
+    check_member_options(args)
     cases = parse_cases(args.cases)
     try:
         adopt = parse_adopt(args.adopt)

@@ -299,19 +299,12 @@ def sweep(scene_source: str, reductions, steps, *, duration=None, ranks=1, tol=N
 
 
 def main(args, out, comm_factory) -> int:
-    from pdem.app.errors import UsageError
+    from pdem.app.errors import UsageError, check_member_options
     try:
         reductions = parse_list(args.reduction, "reduction", 1.0)
         steps = parse_steps(args.dt_fraction)
         tol = parse_tolerance(args.tolerance)
-        if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
-            raise SweepError(f"--duration = {args.duration}: must be a positive number")
-        if args.ranks < 1:
-            raise SweepError(f"--ranks = {args.ranks}: must be >= 1")
-        if args.seeds < 1:
-            raise SweepError(f"--seeds = {args.seeds}: must be >= 1")
-        if not (math.isfinite(args.rest_ke) and args.rest_ke > 0):
-            raise SweepError(f"--rest-ke = {args.rest_ke}: must be a positive energy [J]")
+        check_member_options(args)
         adopt = parse_adopt(args.adopt)
     except SweepError as exc:
         raise UsageError(str(exc)) from None
