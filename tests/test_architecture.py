@@ -199,3 +199,23 @@ def test_modules_stay_small():
             if text.count("\n") > 500 and "Longer than 500 lines because" not in text[:4000]:
                 long.append(f"{path.relative_to(ROOT)} ({text.count(chr(10))} lines)")
     assert not long, long
+
+
+def test_readme_map_matches_the_tree():
+    """README's "How the code is organised" names every module of every layer, and only those
+    (a name ending in * stands for the modules it starts; private modules, _name, aside)."""
+    import fnmatch
+    import re
+    text = (ROOT / "README.md").read_text()
+    section = text[text.index("## How the code is organised"):]
+    section = section[:section.index("\n## ", 3)]
+    rows = re.findall(r"^\| `pdem\.(\w+)` \| ([^|]+) \|", section, re.M)
+    assert {layer for layer, _ in rows} == set(LAYERS) | {"io"}
+    for layer, cell in rows:
+        named = [n for n in re.findall(r"`([\w*]+)(?:\.toml)?`", cell) if "/" not in n]
+        present = {p.stem for p in (ROOT / "pdem" / layer).glob("*.py")
+                   if not p.stem.startswith("_")}
+        covered = {m for m in present if any(fnmatch.fnmatch(m, n) for n in named)}
+        assert covered == present, (layer, sorted(present - covered))
+        for n in named:
+            assert any(fnmatch.fnmatch(m, n) for m in present), (layer, n)
