@@ -526,3 +526,21 @@ def test_three_seed_sweep_of_a_small_pile(tmp_path):
     md = (tmp_path / "sw" / "sweep.md").read_text()
     assert "## The pile over the seeds" in md and "Student t, df = seeds - 1" in md
     assert coarse["verdict"] in md
+
+
+def test_sweep_set_changes_the_scene_before_the_setting(tmp_path):
+    """--set edits the scene as pdem run --set does; the setting's reduction and step then
+    replace the scene's (a --set simulation.dt does not survive into a member)."""
+    doc = sweep_members.member_doc("sandpile", 10.0, 2e-6, 1,
+                                   overrides=["interactions.0.friction=0.3", "simulation.dt=7e-6"])
+    assert doc["interactions"][0]["friction"] == 0.3
+    assert doc["simulation"]["dt"] == 2e-6 and doc["contact"]["stiffness_reduction"] == 10.0
+    assert doc["inlets"][0]["seed"] == 2
+    out = pdem("sweep", "sandpile", "--reduction", "10", "--dt-fraction", "0.2", "--no-scene",
+               "--set", "interactions.0.restitution=0.5", "--out", "sw", cwd=tmp_path)
+    assert out.returncode == 0, (out.stdout, out.stderr)
+    row = read_csv(tmp_path / "sw" / "sweep.csv")[0]
+    assert float(row["restitution_requested_pp"]) == 0.5
+    bad = pdem("sweep", "sandpile", "--no-scene", "--set", "interactions.0.frction=0.3",
+               "--out", "sw2", cwd=tmp_path)
+    assert bad.returncode == 2 and "frction" in bad.stderr and "Traceback" not in bad.stderr

@@ -102,6 +102,10 @@ def add_arguments(parser) -> None:
     parser.add_argument("--rest-ke", type=float, default=REST_KINETIC_ENERGY,
                         help="at rest once the largest particle kinetic energy stays below this "
                              f"[J] (default {REST_KINETIC_ENERGY:g})")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="set",
+                        help="change the scene before it is validated, as pdem run --set does "
+                             "(repeatable); the sweep's reductions and steps then replace the "
+                             "scene's")
     parser.add_argument("--adopt", action="append", default=[], metavar="SETTING=DIR",
                         help="take the members of SETTING (e.g. r1_dt1e-06) from DIR/seed<k> "
                              "(folders started by hand with pdem run; their scene.toml must "
@@ -207,13 +211,13 @@ def parse_adopt(items) -> dict:
 
 
 def run_setting(source: str, row: dict, *, seeds: int, duration, ranks: int, folder: Path,
-                rest_threshold: float, log) -> dict:
+                rest_threshold: float, log, overrides=()) -> dict:
     """The scene columns of one setting from its ``seeds`` members (pdem.app.sweep_members):
     the per-seed means and 95 % half-widths (pdem.analysis.tradeoff.summarize_members), and
     the columns of a single run (angle, wall time, final max KE ...: their means)."""
     members = []
     for k in range(seeds):
-        doc = member_doc(source, row["reduction"], row["dt"], k, duration)
+        doc = member_doc(source, row["reduction"], row["dt"], k, duration, overrides)
         m = run_member(doc, folder / f"seed{k}", ranks=ranks, log=log,
                        rest_threshold=rest_threshold)
         log(f"    seed {k}{' (done before)' if m['resumed'] == 'done' else ''}: angle "
@@ -240,11 +244,11 @@ def run_setting(source: str, row: dict, *, seeds: int, duration, ranks: int, fol
 
 def sweep(scene_source: str, reductions, steps, *, duration=None, ranks=1, tol=None,
           out_dir: Path, run_scene=True, seeds: int = 1, adopt=None,
-          rest_threshold: float = REST_KINETIC_ENERGY, log=print) -> tuple:
+          rest_threshold: float = REST_KINETIC_ENERGY, overrides=(), log=print) -> tuple:
     """Every setting of ``reductions`` x ``steps``: micro-benchmarks, the start-up check, and
     (``run_scene``) ``seeds`` members each; returns ``(rows, scene, notes, impact speed)``."""
     from pdem.scene import load_scene
-    scene = load_scene(scene_source)
+    scene = load_scene(scene_source, overrides=overrides)
     tol = parse_tolerance(DEFAULT_TOLERANCE) if tol is None else tol
     adopt = adopt or {}
     setup = benchmark_setup(scene)
@@ -269,6 +273,7 @@ def sweep(scene_source: str, reductions, steps, *, duration=None, ranks=1, tol=N
                 log(f"  scene {scene.name}: {seeds} member(s) of {max(1, int(round(T / dt)))} "
                     f"steps to t = {T:.4g} s ...")
                 col = run_setting(scene_source, row, seeds=seeds, duration=duration, ranks=ranks,
+                                  overrides=overrides,
                                   folder=adopt.get(tag, out_dir / "runs" / tag),
                                   rest_threshold=rest_threshold, log=log)
             else:
@@ -313,7 +318,8 @@ def main(args, out, comm_factory) -> int:
         rows, scene, notes, speed = sweep(args.scene, reductions, steps, duration=args.duration,
                                           ranks=args.ranks, tol=tol, out_dir=out_dir,
                                           run_scene=not args.no_scene, seeds=args.seeds,
-                                          adopt=adopt, rest_threshold=args.rest_ke, log=out)
+                                          adopt=adopt, rest_threshold=args.rest_ke,
+                                          overrides=args.set, log=out)
     except (SweepError, MemberError) as exc:
         raise UsageError(str(exc)) from None
     shortened = ""

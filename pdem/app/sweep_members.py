@@ -37,6 +37,7 @@ from pdem.analysis.settled import packing_fraction, pile_angles, time_to_rest
 from pdem.app.launch import mpiexec_path
 from pdem.io import read_diagnostics
 from pdem.scene import SceneError, embedded_scene_text, load_scene
+from pdem.scene.overrides import apply_overrides
 from pdem.scene.writer import dump_toml
 
 __all__ = ["CHECKPOINT_INTERVAL", "REST_KINETIC_ENERGY", "MemberError", "MemberBusy", "member_doc",
@@ -63,13 +64,15 @@ def _scene_text(source: str) -> str:
 
 
 def member_doc(source: str, reduction: float, dt: float, seed_offset: int,
-               duration: float | None = None) -> dict:
-    """The TOML document of member ``seed_offset`` of a setting (see the module docstring)."""
+               duration: float | None = None, overrides=()) -> dict:
+    """The TOML document of member ``seed_offset`` of a setting (see the module docstring);
+    ``overrides`` (``--set KEY=VALUE`` items) change the scene first, the setting's stiffness
+    reduction and step then replace theirs."""
     try:
         import tomllib
     except ModuleNotFoundError:  # pragma: no cover
         import tomli as tomllib  # type: ignore[no-redef]
-    doc = tomllib.loads(_scene_text(source))
+    doc = apply_overrides(tomllib.loads(_scene_text(source)), overrides, str(source))
     doc.setdefault("contact", {})["stiffness_reduction"] = float(reduction)
     doc.setdefault("simulation", {})["dt"] = float(dt)
     if duration is not None:
