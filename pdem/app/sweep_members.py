@@ -36,7 +36,7 @@ from pdem.analysis.piles import frame_index, measure_piles, pile_geometry, read_
 from pdem.analysis.settled import packing_fraction, pile_angles, time_to_rest
 from pdem.app.launch import mpiexec_path
 from pdem.io import read_diagnostics
-from pdem.scene import SceneError, embedded_scene_text, load_scene
+from pdem.scene import SceneError, load_scene, read_scene_source
 from pdem.scene.overrides import apply_overrides
 from pdem.scene.writer import dump_toml
 
@@ -58,11 +58,6 @@ class MemberBusy(MemberError):
     still be going on there."""
 
 
-def _scene_text(source: str) -> str:
-    path = Path(source)
-    return path.read_text(encoding="utf-8") if path.is_file() else embedded_scene_text(source)
-
-
 def member_doc(source: str, reduction: float, dt: float, seed_offset: int,
                duration: float | None = None, overrides=()) -> dict:
     """The TOML document of member ``seed_offset`` of a setting (see the module docstring);
@@ -72,7 +67,7 @@ def member_doc(source: str, reduction: float, dt: float, seed_offset: int,
         import tomllib
     except ModuleNotFoundError:  # pragma: no cover
         import tomli as tomllib  # type: ignore[no-redef]
-    doc = apply_overrides(tomllib.loads(_scene_text(source)), overrides, str(source))
+    doc = apply_overrides(tomllib.loads(read_scene_source(source)[0]), overrides, str(source))
     doc.setdefault("contact", {})["stiffness_reduction"] = float(reduction)
     doc.setdefault("simulation", {})["dt"] = float(dt)
     if duration is not None:

@@ -165,7 +165,7 @@ radii >= 1e-7 m, stiffness reduction <= 1e6, dt <= 1 s, dt_fraction >= 1e-3, cou
 ...), the range in which pdem's arithmetic stays finite; the message states the range.
 """
 from pdem.scene.load import (embedded_scene_text, list_embedded_scenes, load_scene,
-                             source_text)
+                             read_scene_source, source_text)
 from pdem.scene.parse import parse_scene
 from pdem.scene.types import (
     SceneError,
@@ -229,6 +229,7 @@ __all__ = [
     "list_embedded_scenes",
     "embedded_scene_text",
     "load_scene",
+    "read_scene_source",
     "source_text",
     "OUTPUT_FORMATS",
     "EXTRA_FIELDS",

@@ -43,25 +43,31 @@ def embedded_scene_text(name: str) -> str:
     return (_scene_dir() / f"{name}.toml").read_text(encoding="utf-8")
 
 
-def load_scene(source: str, overrides=()) -> Scene:
-    """Load and validate a scene from a TOML file path or an embedded scene name, with the
-    ``"KEY=VALUE"`` ``overrides`` (``--set``) applied before validation."""
+def read_scene_source(source) -> tuple:
+    """``(text, label, name)`` of a scene TOML file path or an embedded scene name: its text,
+    the source label errors name (the path, or ``<embedded NAME>``) and the scene name; a
+    missing or unreadable source is a :class:`SceneError`."""
     source = os.fspath(source)
     path = Path(source)
     if path.is_file():
         try:
-            text = path.read_text(encoding="utf-8")
+            return path.read_text(encoding="utf-8"), source, path.stem
         except (OSError, UnicodeDecodeError) as err:
             raise SceneError(f"{source}: cannot read scene file: {err}") from None
-        return parse_scene(text, source=source, name=path.stem, overrides=overrides)
     if path.exists():
         raise SceneError(f"{source}: not a file; give a scene TOML file or an embedded scene name")
     names = _embedded_names()
     if source in names:
-        return parse_scene(embedded_scene_text(source), source=f"<embedded {source}>",
-                           name=source, overrides=overrides)
+        return embedded_scene_text(source), f"<embedded {source}>", source
     raise SceneError(f"{source}: no such scene file, and no embedded scene of that name; "
                      "embedded scenes: " + ", ".join(names))
+
+
+def load_scene(source: str, overrides=()) -> Scene:
+    """Load and validate a scene from a TOML file path or an embedded scene name, with the
+    ``"KEY=VALUE"`` ``overrides`` (``--set``) applied before validation."""
+    text, label, name = read_scene_source(source)
+    return parse_scene(text, source=label, name=name, overrides=overrides)
 
 
 def source_text(scene: Scene) -> str:
