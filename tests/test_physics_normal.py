@@ -636,3 +636,19 @@ def test_pair_list_with_ghost_rows():
     expected = {p for p in _reference_pairs(pos, radius, skin) if min(p) < n_owned}
     assert got == expected
     assert all(gid[a] < gid[b] for a, b in zip(lo, hi))
+
+
+def test_pair_list_sparse_set_in_a_large_box():
+    """Two tight clusters 1 m apart: the grid of 2 R + skin cells would have ~1e8 cells, so it is
+    coarsened; the list must still be exactly the brute-force one (including ghost rows)."""
+    rng = np.random.default_rng(11)
+    n = 60
+    radius = np.full(n, 1e-3)
+    pos = rng.uniform(0.0, 0.006, (n, 3))
+    pos[n // 2:] += 1.0
+    gid = rng.permutation(n).astype(np.int64)
+    for n_owned in (n, n // 3):
+        lo, hi = build_pair_list(pos, radius, gid, n_owned, 2e-4)
+        got = {tuple(sorted((int(a), int(b)))) for a, b in zip(lo, hi)}
+        assert len(got) == len(lo) and len(got) > 30
+        assert got == {p for p in _reference_pairs(pos, radius, 2e-4) if min(p) < n_owned}

@@ -19,13 +19,26 @@ import numpy as np
 from numba import njit
 
 
+# The 13 neighbour cells "ahead" of a cell (offsets lexicographically above (0, 0, 0)): with the
+# pairs inside the cell itself, each pair of neighbouring cells is visited once (half stencil).
+_AHEAD = np.array([(0, 0, 1), (0, 1, -1), (0, 1, 0), (0, 1, 1),
+                   (1, -1, -1), (1, -1, 0), (1, -1, 1), (1, 0, -1), (1, 0, 0), (1, 0, 1),
+                   (1, 1, -1), (1, 1, 0), (1, 1, 1)], np.int64)
+
+
 @njit(cache=True)
 def build_pair_list(pos, radius, gid, n_owned, skin):
     """Candidate pairs within R_a + R_b + skin, at least one owned, lo = lower id.
 
     pos (n_local, 3) [m]; radius (n_local,); gid (n_local,) int64.
     Returns (pair_lo, pair_hi) uint32 arrays of local rows (unsigned, so that the kernels'
-    array accesses through them need no negative-index check).
+    array accesses through them need no negative-index check), in cell order.
+
+    Cell list with cells of at least 2 R_max + skin (Allen & Tildesley, Computer Simulation of
+    Liquids, 2nd ed. 2017, sec. 5.3): rows are counting-sorted into cells and copied into
+    cell-ordered arrays, and each cell is compared with itself and the 13 cells ahead of it, so
+    every candidate pair is tested once and the inner loop reads memory in order. The order of
+    the list does not change any result (forces are summed in partner-id order).
     """
     n = pos.shape[0]
     if n == 0:
@@ -47,14 +60,15 @@ def build_pair_list(pos, radius, gid, n_owned, skin):
         hi1 = max(hi1, pos[a, 1])
         hi2 = max(hi2, pos[a, 2])
     cell = 2.0 * rmax + skin
-    # keep the grid no larger than a few cells per particle (sparse or spread-out sets)
+    # a grid of at most ~8 cells per row: empty cells cost one check each, and a sparse set
+    # spread over a large box (a pour's first spheres) must not allocate a huge grid
     while True:
         nc0 = int((hi0 - lo0) / cell) + 1
         nc1 = int((hi1 - lo1) / cell) + 1
         nc2 = int((hi2 - lo2) / cell) + 1
-        if nc0 * nc1 * nc2 <= 4 * n + 64:
+        if nc0 * nc1 * nc2 <= 8 * n + 4096:
             break
-        cell *= 1.5
+        cell *= 1.25
     ncells = nc0 * nc1 * nc2
     cell_of = np.empty(n, np.int64)
     count = np.zeros(ncells + 1, np.int64)
@@ -73,56 +87,76 @@ def build_pair_list(pos, radius, gid, n_owned, skin):
         c = cell_of[a]
         order[fill[c]] = a
         fill[c] += 1
+    # cell-ordered copies of x, y, z, radius and the owned flag
+    sx = np.empty(n)
+    sy = np.empty(n)
+    sz = np.empty(n)
+    sr = np.empty(n)
+    sown = np.empty(n, np.bool_)
+    for k in range(n):
+        a = order[k]
+        sx[k] = pos[a, 0]
+        sy[k] = pos[a, 1]
+        sz[k] = pos[a, 2]
+        sr[k] = radius[a]
+        sown[k] = a < n_owned
 
     cap = 8 * n + 16
     out_lo = np.empty(cap, np.uint32)
     out_hi = np.empty(cap, np.uint32)
     m = 0
-    for a in range(n):
-        c = cell_of[a]
-        c2 = c % nc2
-        c1 = (c // nc2) % nc1
-        c0 = c // (nc1 * nc2)
-        a_owned = a < n_owned
-        for d0 in range(-1, 2):
-            e0 = c0 + d0
-            if e0 < 0 or e0 >= nc0:
-                continue
-            for d1 in range(-1, 2):
-                e1 = c1 + d1
-                if e1 < 0 or e1 >= nc1:
+    for c0 in range(nc0):
+        for c1 in range(nc1):
+            for c2 in range(nc2):
+                c = (c0 * nc1 + c1) * nc2 + c2
+                first = count[c]
+                last = count[c + 1]
+                if first == last:
                     continue
-                for d2 in range(-1, 2):
-                    e2 = c2 + d2
-                    if e2 < 0 or e2 >= nc2:
-                        continue
-                    e = (e0 * nc1 + e1) * nc2 + e2
-                    for k in range(count[e], count[e + 1]):
-                        b = order[k]
-                        if b <= a:
+                for s in range(-1, 13):
+                    if s < 0:
+                        e = c
+                    else:
+                        e0 = c0 + _AHEAD[s, 0]
+                        e1 = c1 + _AHEAD[s, 1]
+                        e2 = c2 + _AHEAD[s, 2]
+                        if e0 >= nc0 or e1 < 0 or e1 >= nc1 or e2 < 0 or e2 >= nc2:
                             continue
-                        if not a_owned and b >= n_owned:
-                            continue
-                        dx = pos[a, 0] - pos[b, 0]
-                        dy = pos[a, 1] - pos[b, 1]
-                        dz = pos[a, 2] - pos[b, 2]
-                        reach = radius[a] + radius[b] + skin
-                        if dx * dx + dy * dy + dz * dz < reach * reach:
-                            if m == cap:
-                                cap *= 2
-                                t_lo = np.empty(cap, np.uint32)
-                                t_hi = np.empty(cap, np.uint32)
-                                t_lo[:m] = out_lo[:m]
-                                t_hi[:m] = out_hi[:m]
-                                out_lo = t_lo
-                                out_hi = t_hi
-                            if gid[a] < gid[b]:
-                                out_lo[m] = a
-                                out_hi[m] = b
-                            else:
-                                out_lo[m] = b
-                                out_hi[m] = a
-                            m += 1
+                        e = (e0 * nc1 + e1) * nc2 + e2
+                    e_last = count[e + 1]
+                    for ka in range(first, last):
+                        xa = sx[ka]
+                        ya = sy[ka]
+                        za = sz[ka]
+                        ra = sr[ka]
+                        owned_a = sown[ka]
+                        # within the cell itself, only the rows after ka
+                        kb0 = ka + 1 if s < 0 else count[e]
+                        for kb in range(kb0, e_last):
+                            dx = xa - sx[kb]
+                            dy = ya - sy[kb]
+                            dz = za - sz[kb]
+                            reach = ra + sr[kb] + skin
+                            if dx * dx + dy * dy + dz * dz < reach * reach:
+                                if not (owned_a or sown[kb]):
+                                    continue
+                                if m == cap:
+                                    cap *= 2
+                                    t_lo = np.empty(cap, np.uint32)
+                                    t_hi = np.empty(cap, np.uint32)
+                                    t_lo[:m] = out_lo[:m]
+                                    t_hi[:m] = out_hi[:m]
+                                    out_lo = t_lo
+                                    out_hi = t_hi
+                                a = order[ka]
+                                b = order[kb]
+                                if gid[a] < gid[b]:
+                                    out_lo[m] = a
+                                    out_hi[m] = b
+                                else:
+                                    out_lo[m] = b
+                                    out_hi[m] = a
+                                m += 1
     return out_lo[:m].copy(), out_hi[:m].copy()
 
 

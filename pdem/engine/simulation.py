@@ -44,6 +44,11 @@ DIAGNOSTIC_COLUMNS = ["step", "time", "particles", "contacts", "wall_contacts",
                       "max_kinetic_energy", "max_kinetic_energy_id", "total_kinetic_energy",
                       "max_overlap_ratio", "removed", "imbalance", "wall_seconds"]
 
+# neighbour-list rebuilds between re-sorts of the owned rows into cell order (row order changes
+# no result, only memory locality)
+SORT_EVERY = 16
+
+
 class Simulation:
     """A scene running on one rank of a communicator (``decomposition.SelfComm`` for serial)."""
 
@@ -319,14 +324,19 @@ class Simulation:
             self.removed_energy += float(e.sum())
             keep = ~outside
             owned = {k: np.ascontiguousarray(v[keep]) for k, v in owned.items()}
+        inserted = False
         if self.inserter is not None and self.inserter.due(self.step + 1, self.time + self.dt):
             # new rows for the particles this rank owns; ids continue after every id used so far
             owned = self.inserter.insert(owned, self)
+            inserted = True
         weights = None
         self.decomp.rebalance(owned["position"][:, self.axis], weights,
                               self.scene.decomposition.imbalance_threshold)
         owned = self.decomp.migrate(owned, "position", "gid")
-        owned = self._sort_for_locality(owned)
+        # rows drift out of cell order only by what moves in skin/2 per rebuild: re-sort when a
+        # batch arrives (appended rows) and every SORT_EVERY rebuilds, not at each rebuild
+        if inserted or self.rebuilds % SORT_EVERY == 0:
+            owned = self._sort_for_locality(owned)
         self._install(owned)
         self.rebuilds += 1
 
