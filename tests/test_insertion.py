@@ -118,6 +118,24 @@ def poured():
     return sim, np.array(times), np.array(counts), gaps, velocity_errors
 
 
+def test_run_summary_counts_the_particles_of_each_step():
+    """The run summary's particle-steps sum the particles each step had, not the final count
+    times the steps (a pour grows); ``on_row`` sees every diagnostics row; the inserter's
+    share of the rebuild time has its own timer."""
+    from pdem.engine.driver import run_simulation
+    sim = Simulation(parse_scene(POUR, source="pour.toml", name="pour",
+                                 overrides=("output.diagnostics_every=1",)), check_impacts=False)
+    rows = []
+    s = run_simulation(sim, 400, None, log=lambda *a: None, write_frames=False,
+                       on_row=rows.append)
+    assert [r["step"] for r in rows] == list(range(0, 401))
+    assert s.particles == 50 and s.steps == 400           # batches at steps 100 and 350
+    present = sum(r["particles"] for r in rows[1:])       # after each step
+    assert s.particle_steps == present == 25 * 301 + 25 * 51
+    assert s.particle_steps_per_second == present / s.wall_seconds
+    assert 0.0 < sim.timers["insertion"] <= sim.timers["rebuild"]
+
+
 def test_pour_inserts_everything_requested(poured):
     sim, _, counts, _, _ = poured
     ins = sim.inserter

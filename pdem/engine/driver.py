@@ -16,8 +16,10 @@ from pdem.engine.state import frame_fields, write_checkpoint_collective
 @dataclass
 class RunSummary:
     """What one :func:`run_simulation` call did: steps, simulated time [s], wall time [s], the
-    particles present at the end (``rank_counts`` per rank), removals (``removed_ids`` sorted),
-    the last diagnostics row and the timers; ``interrupted`` is the signal number
+    particles present at the end (``rank_counts`` per rank), ``particle_steps`` (the particles
+    present in each step, summed over the steps and ranks), removals (``removed_ids`` sorted),
+    the last diagnostics row and the timers (seconds per part of the step; ``insertion`` is the
+    part of ``rebuild`` spent in the inserter); ``interrupted`` is the signal number
     (``signal.SIGINT``/``SIGTERM``) that stopped it early, or None; ``checkpoint`` the
     checkpoint file written last (None if none)."""
     steps: int
@@ -31,10 +33,14 @@ class RunSummary:
     timers: dict = field(default_factory=dict)
     interrupted: int | None = None
     checkpoint: Path | None = None
+    particle_steps: int | None = None
 
     @property
     def particle_steps_per_second(self) -> float:
-        return self.particles * self.steps / self.wall_seconds if self.wall_seconds > 0 else 0.0
+        """Particle-steps per wall second: ``particle_steps`` (a pour counts the particles each
+        step had, not the final count); without it, the final count times the steps."""
+        done = self.particle_steps if self.particle_steps is not None else self.particles * self.steps
+        return done / self.wall_seconds if self.wall_seconds > 0 else 0.0
 
 
 def format_progress(row: dict, steps_per_second: float, eta: float) -> str:
@@ -47,7 +53,8 @@ def format_progress(row: dict, steps_per_second: float, eta: float) -> str:
 
 def run_simulation(sim: Simulation, n_steps: int, out_dir: Path | None, *, log=print,
                    write_frames: bool = True, restarted: bool = False,
-                   checkpoints: bool = True, handle_signals: bool = True) -> RunSummary:
+                   checkpoints: bool = True, handle_signals: bool = True,
+                   on_row=None) -> RunSummary:
     """Advance ``sim`` by ``n_steps`` steps, writing diagnostics.csv, particle frames,
     walls.vtu and checkpoint.h5 to ``out_dir`` (rank 0 writes; every rank must call this).
 
@@ -63,7 +70,11 @@ def run_simulation(sim: Simulation, n_steps: int, out_dir: Path | None, *, log=p
 
     ``handle_signals``: while running, SIGINT/SIGTERM (main thread only) set a flag that is
     checked, collectively, at every diagnostics step; the run then writes a last row, frame and
-    checkpoint and stops early. The summary tells which signal."""
+    checkpoint and stops early. The summary tells which signal.
+
+    ``on_row(row)``, if given, is called on every rank with each diagnostics row (the same row
+    everywhere), after it is logged and the energy checked: a caller's hook for what happens
+    between rows (``scripts/bench`` times the phases of a scene with it)."""
     from pdem.io import DiagnosticsLog, VtuParticleWriter, XdmfParticleWriter, write_walls_vtu
 
     scene = sim.scene
@@ -106,6 +117,8 @@ def run_simulation(sim: Simulation, n_steps: int, out_dir: Path | None, *, log=p
         if log_csv is not None:
             log_csv.write_row(row)
         sim.check_energy()  # after the row is on disk, so the evidence survives the stop
+        if on_row is not None:
+            on_row(row)
         return row
 
     def frame():
@@ -127,6 +140,7 @@ def run_simulation(sim: Simulation, n_steps: int, out_dir: Path | None, *, log=p
 
     stop = _StopFlag(handle_signals)
     interrupted = None
+    particle_steps = 0   # this rank's owned particles, summed over its steps
     with stop:
         if not restarted or start_step % diag_every == 0:
             last_row = diagnostics_row()
@@ -134,6 +148,7 @@ def run_simulation(sim: Simulation, n_steps: int, out_dir: Path | None, *, log=p
             frame()
         while sim.step < end_step:
             sim.advance()
+            particle_steps += sim.n_owned
             at_end = sim.step == end_step
             diag_step = sim.step % diag_every == 0 or at_end
             if diag_step:
@@ -165,13 +180,15 @@ def run_simulation(sim: Simulation, n_steps: int, out_dir: Path | None, *, log=p
             f"{scene.stability.energy_growth:g})")
     wall = time.perf_counter() - t_start
     counts = comm.allgather(sim.n_owned)
+    particle_steps = comm.allreduce(particle_steps, "sum") if comm.size > 1 else particle_steps
     removed_ids = comm.gather(list(sim.removed_ids), root=0) if comm.size > 1 else [sim.removed_ids]
     all_removed = sorted(i for part in (removed_ids or []) for i in part)
     return RunSummary(steps=sim.step - start_step, time=sim.time, wall_seconds=wall,
                       particles=int(sum(counts)), removed=int(last_row["removed"]),
                       removed_ids=all_removed, rank_counts=counts, last_diagnostics=last_row,
                       timers=dict(sim.timers), interrupted=interrupted,
-                      checkpoint=ckpt_path if last_ckpt_step is not None else None)
+                      checkpoint=ckpt_path if last_ckpt_step is not None else None,
+                      particle_steps=int(particle_steps))
 
 
 def _open_frame_writer(cls, out_dir: Path, cut: float | None, log):

@@ -170,7 +170,7 @@ class Simulation:
         self._flags_in = np.zeros(4)
         self._flags_out = np.zeros(4)
         self.timers = {k: 0.0 for k in ("integrate", "rebuild", "ghosts", "pairs", "walls",
-                                        "accumulate", "diagnostics", "output")}
+                                        "accumulate", "diagnostics", "output", "insertion")}
         # pour insertion (pdem.engine.insertion), None when the scene has no inlet; an inlet region
         # behind a plane wall is refused first (its particles would start behind it)
         check_regions_in_front(scene)
@@ -321,7 +321,9 @@ class Simulation:
             owned = {k: np.ascontiguousarray(v[keep]) for k, v in owned.items()}
         if self.inserter is not None and self.inserter.due(self.step + 1, self.time + self.dt):
             # new rows for the particles this rank owns; ids continue after every id used so far
+            t0 = time.perf_counter()
             owned = self.inserter.insert(owned, self)
+            self.timers["insertion"] += time.perf_counter() - t0
         weights = None
         self.decomp.rebalance(owned["position"][:, self.axis], weights,
                               self.scene.decomposition.imbalance_threshold)
@@ -421,7 +423,6 @@ class Simulation:
         self.step += 1
         self.time = self.step * self.dt
 
-
     # ------------------------------------------------------------------ diagnostics, frames
     def diagnostics(self) -> dict:
         """Global diagnostics row (collective: every rank must call it).
@@ -462,7 +463,6 @@ class Simulation:
         energy = float(sums[3] + sums[5] + sums[7])
         self.monitor.last_energy = (energy, float(sums[6]), best, best_id)
         return row
-
 
     # ------------------------------------------------------------------ checks, state by id
     def check_energy(self) -> None:
