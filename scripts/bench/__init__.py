@@ -33,6 +33,9 @@ Usage
                          [--probe SECONDS] [--json FILE] [--update-benchmarks]
     python scripts/bench --vs liggghts,lammps [--sizes 4000,32000] [--ranks 1,2] [--rounds 3]
                          [--json FILE] [--update-benchmarks]
+    python scripts/bench --scene sandpile|FILE [--vs liggghts] [--set KEY=VALUE] [--ranks 1,2]
+                         [--rounds R] [--duration S] [--rest-ke J] [--out DIR]
+                         [--update-benchmarks]
 
 ``--rounds K`` launches each rank count K times, alternating (1, 2, 1, 2, ...), and pools the
 windows, so that drifts of a shared machine's load hit every rank count alike. Each window also
@@ -54,6 +57,14 @@ pdem's diagnostics (``--contact-tol``, ``--wall-tol``, ``--speed-tol``, ``--spee
 venv's MPICH ``mpiexec``). ``--update-benchmarks`` then rewrites the "pdem vs LIGGGHTS and
 LAMMPS" block of BENCHMARKS.md.
 
+``--scene NAME_OR_FILE`` runs a whole pdem scene (pouring included) as ``pdem run`` does, timed
+per phase (pouring / settling / at rest, derived from the scene: ``scene_bench``), and with
+``--vs liggghts`` against LIGGGHTS on the input written from the scene (``scene_input``: walls,
+rectangles as STL meshes, inlets with pdem's batches, the model; scenes it cannot express are
+refused with the features named), interleaved per ``--rounds`` and ``--ranks``; tables, CSV and
+JSON go to ``--out`` (``scene_report``), ``--update-benchmarks`` rewrites the "Whole scene"
+block of BENCHMARKS.md.
+
 Ranks > 1 run as ``mpiexec -n R python scripts/bench --worker time ...`` subprocesses (the
 mpiexec next to the Python executable, from the ``mpich`` wheel); rank 0 prints one line
 ``BENCH_JSON {...}``. Parallel efficiency = throughput(R ranks) / (R x throughput(1 rank)) from
@@ -63,5 +74,7 @@ Modules: ``beds`` (the bench scene, the cached beds, a Simulation of a settled b
 ``workers`` (the processes that pour, time and probe, and their launch), ``driver`` (the pdem
 benchmark), ``other_codes`` (LIGGGHTS and LAMMPS: data files, inputs, logs, runs),
 ``compare`` (``--vs``: pdem against them), ``report`` (summaries, tables, BENCHMARKS.md),
+``scene_input`` (the LIGGGHTS input of a scene), ``scene_bench`` (``--scene``: phases, the pdem
+worker, the LIGGGHTS launch, the interleaved rounds), ``scene_report`` (its tables and files),
 ``cli`` (the options). Importing the package imports none of them.
 """

@@ -8,6 +8,7 @@ import bench
 from bench.beds import POUR_DT
 from bench.compare import driver_vs
 from bench.driver import driver
+from bench.scene_bench import driver_scene, worker_scene
 from bench.workers import worker_probe, worker_settle, worker_time
 
 
@@ -59,8 +60,26 @@ def main(argv=None) -> int:
     p.add_argument("--speed-floor", type=float, default=1e-4,
                    help="--vs: m/s; residual motion of a bed at rest that the codes' dashpots "
                         "damp differently")
-    p.add_argument("--worker", choices=("settle", "time", "probe"), help=argparse.SUPPRESS)
+    p.add_argument("--scene", default=None,
+                   help="a pdem scene (file or embedded name, e.g. sandpile): run it whole, pouring "
+                        "included, timed per phase (pouring / settling / at rest); with --vs "
+                        "liggghts against the LIGGGHTS input written from it, interleaved per "
+                        "--rounds and --ranks (see BENCHMARKS.md, 'Whole scene')")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="--scene: change the scene as `pdem run --set` does (repeatable)")
+    p.add_argument("--duration", type=float, default=None,
+                   help="--scene: simulated seconds to run instead of the scene's duration "
+                        "(phases past the end are cut)")
+    p.add_argument("--rest-ke", type=float, default=1e-7,
+                   help="--scene: J; 'at rest' begins at the first diagnostics row after the pour "
+                        "whose largest particle kinetic energy is below this")
+    p.add_argument("--out", default=None,
+                   help="--scene: output folder (default bench-cache/scene/<scene name>)")
+    p.add_argument("--keep-frames", action="store_true",
+                   help="--scene: keep the frames of every launch (deleted once read otherwise)")
+    p.add_argument("--worker", choices=("settle", "time", "probe", "scene"), help=argparse.SUPPRESS)
     p.add_argument("--size", type=int, help=argparse.SUPPRESS)
+    p.add_argument("--pour-end", type=int, default=-1, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     # per core: no helper threads in any code or worker (inherited by the launched workers and
     # by LIGGGHTS/LAMMPS; set here, the driver's own NumPy has already started its pool, but it
@@ -69,6 +88,10 @@ def main(argv=None) -> int:
         os.environ[var] = "1"
     if args.worker == "settle":
         return worker_settle(args)
+    if args.worker == "scene":
+        return worker_scene(args)
+    if args.scene:
+        return driver_scene(args)
     if args.worker and args.layout not in ("sorted", "id"):
         p.error("--layout: sorted or id")
     if args.worker == "time":

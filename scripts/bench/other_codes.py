@@ -41,24 +41,46 @@ DIAG_EVERY = 100                  # pdem's diagnostics_every in the bench scene 
 LOOP_RE = re.compile(r"Loop time of\s+([-+0-9.eE]+)\s+on\s+(\d+)\s+procs?\s+for\s+(\d+)\s+steps"
                      r"\s+with\s+(\d+)\s+atoms")
 CPU_RE = re.compile(r"([0-9.]+)% CPU use with")
+BREAK_RE = re.compile(r"^(\w+)\s+time \(%\) = ([-+0-9.eE]+) \(", re.M)
+BUILDS_RE = re.compile(r"Neighbor list builds = (\d+)")
+
+
+def lammps_data_text(positions, radius, density, lo, hi, atom_types: int = 2,
+                     title: str = "pdem bench bed", types=None, velocities=None,
+                     angular_velocities=None) -> str:
+    """A LAMMPS/LIGGGHTS data file (``atom_style sphere`` and LIGGGHTS ``atom_style granular``
+    share the Atoms line ``id type diameter density x y z``): spheres of type 1 unless
+    ``types`` (per atom, 1-based) is given; ``radius`` and ``density`` one value or one per
+    atom. Without ``velocities`` no Velocities section: the codes start every atom at rest
+    (with them, ``id vx vy vz wx wy wz``, spins zero unless ``angular_velocities``).
+    Numbers are written with ``repr(float)``, which round-trips float64 exactly."""
+    import numpy as np
+    pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    n = len(pos)
+    lines = [f"# {title}", "", f"{n} atoms", f"{atom_types} atom types", "",
+             f"{float(lo[0])!r} {float(hi[0])!r} xlo xhi",
+             f"{float(lo[1])!r} {float(hi[1])!r} ylo yhi",
+             f"{float(lo[2])!r} {float(hi[2])!r} zlo zhi", "", "Atoms", ""]
+    diameters = [repr(2.0 * float(r)) for r in np.broadcast_to(np.asarray(radius, float), (n,))]
+    rhos = [repr(float(r)) for r in np.broadcast_to(np.asarray(density, float), (n,))]
+    kinds = [int(t) for t in types] if types is not None else [1] * n
+    for k, (x, y, z) in enumerate(pos.tolist()):
+        lines.append(f"{k + 1} {kinds[k]} {diameters[k]} {rhos[k]} {x!r} {y!r} {z!r}")
+    if velocities is not None:
+        v = np.asarray(velocities, float).reshape(-1, 3).tolist()
+        w = (np.asarray(angular_velocities, float).reshape(-1, 3) if angular_velocities is not None
+             else np.zeros((n, 3))).tolist()
+        lines += ["", "Velocities", ""]
+        lines += [f"{k + 1} " + " ".join(repr(c) for c in v[k] + w[k]) for k in range(n)]
+    return "\n".join(lines) + "\n"
 
 
 def write_lammps_data(path, positions, radius: float, density: float, lo, hi,
                       atom_types: int = 2, title: str = "pdem bench bed") -> None:
-    """A LAMMPS/LIGGGHTS data file of equal spheres of type 1 (``atom_style sphere`` and LIGGGHTS
-    ``atom_style granular`` share the Atoms line ``id type diameter density x y z``). Type 2 is
-    declared for the walls' material (LIGGGHTS reads wall properties per atom type). No
-    Velocities section: the codes start every atom at rest. Coordinates are written with
-    ``repr(float)``, which round-trips float64 exactly."""
-    lines = [f"# {title}", "", f"{len(positions)} atoms", f"{atom_types} atom types", "",
-             f"{float(lo[0])!r} {float(hi[0])!r} xlo xhi",
-             f"{float(lo[1])!r} {float(hi[1])!r} ylo yhi",
-             f"{float(lo[2])!r} {float(hi[2])!r} zlo zhi", "", "Atoms", ""]
-    d, rho = repr(2.0 * float(radius)), repr(float(density))
-    for k, (x, y, z) in enumerate(map(tuple, positions.tolist() if hasattr(positions, "tolist")
-                                      else positions)):
-        lines.append(f"{k + 1} 1 {d} {rho} {float(x)!r} {float(y)!r} {float(z)!r}")
-    Path(path).write_text("\n".join(lines) + "\n")
+    """The settled bed as a data file (``lammps_data_text``) of equal spheres of type 1; type
+    2 is declared for the walls' material (LIGGGHTS reads wall properties per atom type). No
+    Velocities section: the codes start every atom at rest."""
+    Path(path).write_text(lammps_data_text(positions, radius, density, lo, hi, atom_types, title))
 
 
 def read_lammps_data(path) -> dict:
@@ -104,10 +126,26 @@ def parse_loop_times(log: str) -> list[dict]:
              "atoms": int(m.group(4))} for m in LOOP_RE.finditer(log)]
 
 
+def parse_run_details(log: str) -> list[dict]:
+    """Per ``Loop time`` line of a LAMMPS/LIGGGHTS log, what follows it before the next one: the
+    time breakdown ``{"Pair": s, "Neigh": s, "Comm": s, "Outpt": s, "Other": s, ...}`` [s] and
+    ``neighbour_builds`` (the run's "Neighbor list builds" count; None if absent)."""
+    starts = [m.start() for m in LOOP_RE.finditer(log)] + [len(log)]
+    out = []
+    for a, b in zip(starts, starts[1:]):
+        part = log[a:b]
+        builds = BUILDS_RE.search(part)
+        out.append({"breakdown": {m.group(1): float(m.group(2)) for m in BREAK_RE.finditer(part)},
+                    "neighbour_builds": int(builds.group(1)) if builds else None})
+    return out
+
+
 def parse_thermo(log: str, columns: tuple[str, ...]) -> dict[int, dict]:
     """Thermo rows of a LAMMPS/LIGGGHTS log whose header (after stripping ``c_``) is
     ``columns``: {step: {column: value}}; a step printed twice (end of one run, start of the
-    next) keeps its first row (the values are the same)."""
+    next) keeps its first row (the values are the same). The lines LIGGGHTS writes between
+    the rows (``INFO: Particle insertion ...`` and its continuation, ``WARNING: ...``) are
+    skipped."""
     rows: dict[int, dict] = {}
     want = [c.lower() for c in columns]
     active = False
@@ -118,6 +156,8 @@ def parse_thermo(log: str, columns: tuple[str, ...]) -> dict[int, dict]:
             continue
         if [x.lower().removeprefix("c_") for x in f] == want:
             active = True
+            continue
+        if active and (f[0] in ("INFO:", "WARNING:") or line.startswith(" - a total")):
             continue
         if active:
             try:
@@ -242,17 +282,23 @@ def lammps_hertz_coefficients(E_eff: float, G_eff: float, R_eff: float, M_eff: f
             "gammat": 2.0 * zeta * math.sqrt(kt_m / M_eff) / s}
 
 
+def thermo_lines(every: int) -> list[str]:
+    """The thermo output that pdem's diagnostics rows are compared with: atoms, KE,
+    rotational KE and the contact count (``compute contact/atom`` summed, each pair twice)
+    every ``every`` steps (lost atoms ignored: they leave the box, as pdem removes them)."""
+    return ["compute ke all ke", "compute rke all erotate/sphere",
+            "compute cn all contact/atom", "compute cns all reduce sum c_cn",
+            "thermo_style custom step atoms c_ke c_rke c_cns",
+            "thermo_modify norm no lost ignore format float %20.12g",
+            f"thermo {every}"]
+
+
 def _run_lines(warmup: int, steps: int, repeats: int, dump_file: str) -> list[str]:
     """The input lines both codes share after their model: gravity, integration, the thermo
     output pdem's diagnostics are compared with (KE, rotational KE, contact count every
     DIAG_EVERY steps), the warm-up and timed runs, and the final dump (its format follows)."""
     return ["fix grav all gravity 9.81 vector 0.0 0.0 -1.0",
-            "fix integr all nve/sphere",
-            "compute ke all ke", "compute rke all erotate/sphere",
-            "compute cn all contact/atom", "compute cns all reduce sum c_cn",
-            "thermo_style custom step atoms c_ke c_rke c_cns",
-            "thermo_modify norm no lost ignore format float %20.12g",
-            f"thermo {DIAG_EVERY}",
+            "fix integr all nve/sphere", *thermo_lines(DIAG_EVERY),
             f"run {warmup}", *[f"run {steps}"] * repeats,
             f"dump fin all custom 1 {dump_file} id x y z vx vy vz omegax omegay omegaz"]
 
@@ -351,6 +397,29 @@ def ensure_codes(codes, install: bool, ask=None, which=shutil.which, run=subproc
     return [c for c in missing if which(VS_BINARIES[c]) is None]
 
 
+def launch_other(code: str, work: Path, ranks: int, input_name: str, timeout: float,
+                 screen: str = "none"):
+    """Run LIGGGHTS or LAMMPS on ``work/input_name`` on ``ranks`` ranks in ``work``, with its log
+    in ``work/log.txt`` and its screen output to ``screen`` ("none", or a file name: LIGGGHTS'
+    mesh reader writes to the screen and crashes without one). Returns (the finished
+    process, the log text, the launch's wall seconds, the command)."""
+    exe = shutil.which(VS_BINARIES[code])
+    if exe is None:
+        raise RuntimeError(f"{VS_BINARIES[code]} not found: apt-get install -y {VS_PACKAGES[code]}")
+    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
+               OMP_NUM_THREADS="1")
+    # Open MPI even for 1 rank: a bare singleton start of these binaries failed intermittently
+    # here (ORTE "Data unpack would read past end of buffer"); --bind-to none: the cores are shared
+    cmd = [MPIRUN_OPENMPI, "-np", str(ranks), "--bind-to", "none", "--oversubscribe",
+           exe, "-in", input_name, "-log", "log.txt", "-screen", screen]
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, cwd=work, capture_output=True, text=True, env=env,
+                          timeout=timeout)
+    total = time.perf_counter() - t0
+    log = (work / "log.txt").read_text() if (work / "log.txt").exists() else ""
+    return proc, log, total, cmd
+
+
 def vs_run(code: str, n: int, ranks: int, args, tag: str) -> dict:
     """One launch of LIGGGHTS or LAMMPS on bed n: warm-up, args.repeats windows of steps, then
     the final state dumped. Returns windows, thermo rows (KE, rotational KE, contacts from the
@@ -377,20 +446,7 @@ def vs_run(code: str, n: int, ranks: int, args, tag: str) -> dict:
         text, extra = lammps_input(str(data), n, args.dt_vs, args.warmup, steps, args.repeats,
                                    str(dump), args.delta_ref[n])
     (work / "in.bench").write_text(text)
-    exe = shutil.which(VS_BINARIES[code])
-    if exe is None:
-        raise RuntimeError(f"{VS_BINARIES[code]} not found: apt-get install -y {VS_PACKAGES[code]}")
-    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
-               OMP_NUM_THREADS="1")
-    # Open MPI even for 1 rank: a bare singleton start of these binaries failed intermittently
-    # here (ORTE "Data unpack would read past end of buffer"); --bind-to none: the cores are shared
-    cmd = [MPIRUN_OPENMPI, "-np", str(ranks), "--bind-to", "none", "--oversubscribe",
-           exe, "-in", "in.bench", "-log", "log.txt", "-screen", "none"]
-    t0 = time.perf_counter()
-    proc = subprocess.run(cmd, cwd=work, capture_output=True, text=True, env=env,
-                          timeout=args.timeout)
-    total = time.perf_counter() - t0
-    log = (work / "log.txt").read_text() if (work / "log.txt").exists() else ""
+    proc, log, total, cmd = launch_other(code, work, ranks, "in.bench", args.timeout)
     loops = parse_loop_times(log)
     if proc.returncode != 0 or len(loops) < 1 + args.repeats:
         err = [s for s in log.splitlines() if "ERROR" in s][:3]
