@@ -198,6 +198,13 @@ def _logged(name: str, ranks: int, k: int, launch):
     return r
 
 
+def _drop_frames(folder: Path, keep: bool) -> None:
+    """Delete a pdem launch's frames (read by nobody; tens of MB per launch) unless ``keep``."""
+    if not keep:
+        for f in ("particles.h5", "particles.xmf", "particles.pvd"):
+            (folder / f).unlink(missing_ok=True)
+
+
 def driver_scene(args) -> int:
     from pdem.scene import SceneError, load_scene
     from bench.other_codes import ensure_codes, package_version
@@ -240,6 +247,7 @@ def driver_scene(args) -> int:
     try:
         launch_worker(1, scene_worker_args(args.scene, args.set or (), warm, None, args.rest_ke,
                                            out / "pdem-warmup"), timeout=args.timeout)
+        _drop_frames(out / "pdem-warmup", args.keep_frames)
         print(f"warm-up launch ({warm} steps, fills Numba's cache): "
               f"{time.perf_counter() - t0:.1f} s", flush=True)
     except (RuntimeError, subprocess.TimeoutExpired) as exc:
@@ -251,9 +259,8 @@ def driver_scene(args) -> int:
             wa = scene_worker_args(args.scene, args.set or (), steps, pour_end, args.rest_ke,
                                    out / f"pdem-{tag}")
             pd = _logged("pdem", ranks, k, lambda: launch_worker(ranks, wa, timeout=args.timeout))
-            if pd is not None and not args.keep_frames:
-                for f in ("particles.h5", "particles.xmf"):
-                    (out / f"pdem-{tag}" / f).unlink(missing_ok=True)
+            if pd is not None:
+                _drop_frames(out / f"pdem-{tag}", args.keep_frames)
             if pd is not None and phases is None:
                 rest = pd["rest_step"]
                 phases = phases_from(steps, pour_end, rest)
