@@ -301,3 +301,23 @@ def brute_force_pairs(pos, radius, skin):
         for k in np.nonzero(d < radius[i] + radius[i + 1:] + skin)[0]:
             out.add((i, i + 1 + int(k)))
     return out
+
+
+def locality_order(position: np.ndarray, gid: np.ndarray, origin: np.ndarray,
+                   cell: float) -> np.ndarray | None:
+    """Row order by cell of a grid of ``cell`` [m] from ``origin`` (x-major), then by id, so
+    that neighbours sit close in memory; ``None`` when the rows are in that order already.
+
+    position (n, 3) [m]; gid (n,) int64. Row order changes no result (sums run in partner-id
+    order), only memory locality."""
+    n = len(gid)
+    if n < 2:
+        return None
+    c = np.floor((position - origin) / cell).astype(np.int64)
+    c = np.clip(c, 0, None)
+    dims = c.max(axis=0) + 1
+    key = (c[:, 0] * dims[1] + c[:, 1]) * dims[2] + c[:, 2]
+    order = np.lexsort((gid, key))
+    if np.all(order[1:] > order[:-1]):
+        return None
+    return order

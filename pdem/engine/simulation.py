@@ -36,7 +36,7 @@ from pdem.engine.state import (gather_frame, global_state, restart_arrays, resta
                                restore_springs)
 from pdem.core.integrate import gravity_potential, kick, kick_drift, kinetic_energy_stats
 from pdem.core.neighbor import (build_adjacency, build_pair_list, count_history_per_particle,
-                       restore_history, store_history)
+                                locality_order, restore_history, store_history)
 from pdem.core.walls import build_wall_list
 from pdem.model import Model
 
@@ -175,7 +175,7 @@ class Simulation:
         self._flags_in = np.zeros(4)
         self._flags_out = np.zeros(4)
         self.timers = {k: 0.0 for k in ("integrate", "rebuild", "ghosts", "pairs", "walls",
-                                        "accumulate", "diagnostics", "output")}
+                                        "accumulate", "diagnostics", "output", "insertion")}
         # pour insertion (pdem.engine.insertion), None when the scene has no inlet; an inlet region
         # behind a plane wall is refused first (its particles would start behind it)
         check_regions_in_front(scene)
@@ -205,7 +205,6 @@ class Simulation:
             # per-rank contact counts are only used in diagnostics, which recomputes after a step
             self.last_contacts = int(restart["last_contacts"]) if self.rank == 0 else 0
             self.last_wall_contacts = int(restart["last_wall_contacts"]) if self.rank == 0 else 0
-
 
     def _install(self, owned: dict, initial: bool = False, build_position=None) -> None:
         """Make ``owned`` the owned rows, build ghosts, the pair list and restore springs.
@@ -327,7 +326,9 @@ class Simulation:
         inserted = False
         if self.inserter is not None and self.inserter.due(self.step + 1, self.time + self.dt):
             # new rows for the particles this rank owns; ids continue after every id used so far
+            t0 = time.perf_counter()
             owned = self.inserter.insert(owned, self)
+            self.timers["insertion"] += time.perf_counter() - t0
             inserted = True
         weights = None
         self.decomp.rebalance(owned["position"][:, self.axis], weights,
@@ -341,18 +342,9 @@ class Simulation:
         self.rebuilds += 1
 
     def _sort_for_locality(self, owned: dict) -> dict:
-        """Reorder owned rows by cell of a coarse grid (then id), so that neighbours sit close in
-        memory. Row order never changes results: sums run in partner-id order."""
-        n = len(owned["gid"])
-        if n < 2:
-            return owned
-        cell = self.ghost_width
-        c = np.floor((owned["position"] - self.domain_lo) / cell).astype(np.int64)
-        c = np.clip(c, 0, None)
-        dims = c.max(axis=0) + 1
-        key = (c[:, 0] * dims[1] + c[:, 1]) * dims[2] + c[:, 2]
-        order = np.lexsort((owned["gid"], key))
-        if np.all(order[1:] > order[:-1]):
+        """Owned rows in cell order (pdem.core.neighbor.locality_order); order changes no result."""
+        order = locality_order(owned["position"], owned["gid"], self.domain_lo, self.ghost_width)
+        if order is None:
             return owned
         return {k: np.ascontiguousarray(v[order]) for k, v in owned.items()}
 
@@ -431,7 +423,6 @@ class Simulation:
         self.step += 1
         self.time = self.step * self.dt
 
-
     # ------------------------------------------------------------------ diagnostics, frames
     def diagnostics(self) -> dict:
         """Global diagnostics row (collective: every rank must call it).
@@ -472,7 +463,6 @@ class Simulation:
         energy = float(sums[3] + sums[5] + sums[7])
         self.monitor.last_energy = (energy, float(sums[6]), best, best_id)
         return row
-
 
     # ------------------------------------------------------------------ checks, state by id
     def check_energy(self) -> None:
