@@ -140,15 +140,21 @@ def run_simulation(sim: Simulation, n_steps: int, out_dir: Path | None, *, log=p
 
     stop = _StopFlag(handle_signals)
     interrupted = None
-    particle_steps = 0   # this rank's owned particles, summed over its steps
+    first_particle_steps = sim.particle_steps   # this rank's owned particles, summed over steps
     with stop:
         if not restarted or start_step % diag_every == 0:
             last_row = diagnostics_row()
         if do_frames and (not restarted or start_step % frame_every == 0):
             frame()
         while sim.step < end_step:
-            sim.advance()
-            particle_steps += sim.n_owned
+            # up to the next step on which the loop has something to do (pdem.core.steps runs
+            # the quiet steps between in one compiled call on one rank)
+            nxt = min(end_step, (sim.step // diag_every + 1) * diag_every)
+            if do_frames:
+                nxt = min(nxt, (sim.step // frame_every + 1) * frame_every)
+            if ckpt_every is not None:
+                nxt = min(nxt, (sim.step // ckpt_every + 1) * ckpt_every)
+            sim.advance_up_to(nxt - sim.step)
             at_end = sim.step == end_step
             diag_step = sim.step % diag_every == 0 or at_end
             if diag_step:
@@ -180,6 +186,7 @@ def run_simulation(sim: Simulation, n_steps: int, out_dir: Path | None, *, log=p
             f"{scene.stability.energy_growth:g})")
     wall = time.perf_counter() - t_start
     counts = comm.allgather(sim.n_owned)
+    particle_steps = sim.particle_steps - first_particle_steps
     particle_steps = comm.allreduce(particle_steps, "sum") if comm.size > 1 else particle_steps
     removed_ids = comm.gather(list(sim.removed_ids), root=0) if comm.size > 1 else [sim.removed_ids]
     all_removed = sorted(i for part in (removed_ids or []) for i in part)

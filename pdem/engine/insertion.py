@@ -222,6 +222,14 @@ class _InletState:
             return 0
         return min(self.inlet.count, int(round(self.inlet.rate * (k + 1) * self.interval)))
 
+    def no_batch_before(self, dt: float) -> int:
+        """A step number before which no batch of this inlet can be due (batch next_batch starts
+        at start + next_batch interval; two steps of margin for the rounding of step times)."""
+        if self.inserted >= self.inlet.count:
+            return 2 ** 62
+        t = self.inlet.start + self.next_batch * self.interval - 0.5 * dt
+        return int(math.floor(t / dt)) - 2
+
     def due(self, time: float, dt: float) -> bool:
         if self.inserted >= self.inlet.count:
             return False
@@ -252,6 +260,11 @@ class Inserter:
     def due(self, step: int, time: float) -> bool:
         """True if an insertion batch is due on the step ending at ``time`` (pure)."""
         return any(s.due(time, self.dt) for s in self.inlets)
+
+    def no_batch_before(self) -> int:
+        """A step number before which ``due`` is False (a lower bound, so that a caller need not
+        ask step by step through a pour's long gaps between batches)."""
+        return min(s.no_batch_before(self.dt) for s in self.inlets)
 
     def insert(self, owned: dict, sim) -> dict:
         """Run the due batches; return ``owned`` with rows for the accepted particles this rank

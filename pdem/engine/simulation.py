@@ -35,6 +35,7 @@ from pdem.engine.monitor import Monitor, report_lost_particles
 from pdem.engine.state import (gather_frame, global_state, restart_arrays, restart_metadata,
                                restore_springs)
 from pdem.core.integrate import gravity_potential, kick, kick_drift, kinetic_energy_stats
+from pdem.core.steps import FINISH_IN_PYTHON, KICK_IN_PYTHON, quiet_steps
 from pdem.core.neighbor import (build_adjacency, build_pair_list, count_history_per_particle,
                                 locality_order, restore_history, store_history)
 from pdem.core.walls import build_wall_list
@@ -53,7 +54,7 @@ class Simulation:
     """A scene running on one rank of a communicator (``decomposition.SelfComm`` for serial)."""
 
     def __init__(self, scene, comm=None, *, dt=None, log=None, restart=None, force=False,
-                 check_impacts=True):
+                 check_impacts=True, fused_steps=True):
         """``scene``: a :class:`pdem.model.Model`, or a :class:`pdem.scene.Scene` (resolved into
         one here). ``restart``: a state dict as returned by :meth:`global_state` (plus ``step``,
         ``time``, ``dt`` and the bookkeeping of :meth:`restart_metadata`) to continue from,
@@ -64,7 +65,9 @@ class Simulation:
         impact of every contact pair at that step); a refused step raises
         ``pdem.engine.startcheck.TimeStepError`` (a SceneError) unless ``force`` (the library
         equivalent of ``pdem run --force``). The measured rows are in ``impact_rows``.
-        ``check_impacts = False`` skips the measurement (pdem's own micro-impacts)."""
+        ``check_impacts = False`` skips the measurement (pdem's own micro-impacts).
+        ``fused_steps = False`` keeps every step in Python (``advance_up_to``), so that the
+        timers split the time by kernel."""
         model = scene if isinstance(scene, Model) else Model.from_scene(scene)
         scene = model.scene
         self.model = model
@@ -118,6 +121,10 @@ class Simulation:
         self._rectangles = model.has_rectangles
         self._cross_every_step = self._rectangles and (
             0.5 * self.skin >= 2.0 * r_min * (1.0 - scene.stability.max_overlap_ratio))
+        # one rank has no ghosts, so its quiet steps need no Python (pdem.core.steps)
+        self._fused = fused_steps and self.comm.size == 1 and not self._cross_every_step
+        self._no_batch_until = -1
+        self.particle_steps = 0   # owned particles summed over this rank's steps (after each)
 
         axis = model.axis
         self.axis = axis
@@ -174,7 +181,7 @@ class Simulation:
         # particle behind a plane flag)
         self._flags_in = np.zeros(4)
         self._flags_out = np.zeros(4)
-        self.timers = {k: 0.0 for k in ("integrate", "rebuild", "ghosts", "pairs", "walls",
+        self.timers = {k: 0.0 for k in ("integrate", "rebuild", "ghosts", "pairs", "walls", "steps",
                                         "accumulate", "diagnostics", "output", "insertion")}
         # pour insertion (pdem.engine.insertion), None when the scene has no inlet; an inlet region
         # behind a plane wall is refused first (its particles would start behind it)
@@ -376,10 +383,14 @@ class Simulation:
         self.last_contacts = contacts
         self.last_wall_contacts = wall_contacts
         self.last_overlap_ratio = max(ratio, wratio)
+        self._note_wall_tunnel(wratio)
+
+    def _note_wall_tunnel(self, wratio: float) -> None:
         if wratio > 1.0 and self.monitor.pending_tunnel is None:
             # wall overlap above the radius: only a centre behind a plane (rectangle distances
             # are >= 0); the search runs only then
             n = self.n_owned
+            loc = self.local
             self.monitor.note_tunnel(
                 {"position": loc["position"][:n], "velocity": loc["velocity"][:n],
                  "radius": loc["radius"][:n], "gid": loc["gid"][:n]}, np.arange(n))
@@ -391,8 +402,65 @@ class Simulation:
         worst = kick_drift(self.n_owned, self.dt, loc["position"], loc["velocity"],
                            self.owned_only["force"], loc["mass"], self._omega, self._torque,
                            self._inertia, self.rotation, self.pos_at_build)
+        self.timers["integrate"] += time.perf_counter() - t0
+        self._finish_step(worst)
+
+    def advance_up_to(self, n_max: int) -> int:
+        """Advance by 1 to ``n_max`` steps, the same steps as as many ``advance()`` calls; returns
+        how many. On one rank, steps in which Python has nothing to do (no rebuild, no insertion,
+        no check that fails) run in one compiled call (pdem.core.steps); then the particle count
+        is the same for all of them."""
+        if not self._fused or self.monitor.pending_tunnel is not None:
+            self.advance()
+            return 1
+        n = self._steps_before_insertion(n_max)
+        if n == 0:   # a batch is due on the next step: a rebuild, in Python
+            self.advance()
+            return 1
+        t0 = time.perf_counter()
+        loc = self.local
+        done, status, worst, contacts, wall_contacts, ratio, wratio = quiet_steps(
+            n, self.dt, (0.5 * self.skin) ** 2, self.scene.stability.max_overlap_ratio,
+            self.last_overlap_ratio, self.n_owned, loc["position"], loc["velocity"],
+            self.owned_only["force"], loc["mass"], self._omega, self._torque, self._inertia,
+            self.rotation, self.pos_at_build, loc["radius"], loc["material"], self.params,
+            self.contact.normal_id, self.contact.tangential_id, self.contact.rolling_id,
+            self.pair_lo, self.pair_hi, self.pair_hist, self.pair_force, self.pair_torque,
+            self.pair_roll, self.pair_touch, self.pair_scratch, self.wall_start,
+            self.wall_index, self.wall_geometry, self.wall_hist_flat, self.wall_force,
+            self.adj_start, self.adj_pair, self.adj_mid, self.gravity)
+        self.timers["steps"] += time.perf_counter() - t0
+        if contacts >= 0:
+            self.last_contacts, self.last_wall_contacts = contacts, wall_contacts
+            self.last_overlap_ratio = ratio
+        self.step += done
+        self.time = self.step * self.dt
+        self.particle_steps += done * self.n_owned
+        if status == FINISH_IN_PYTHON:
+            self._finish_step(worst)
+            return done + 1
+        if status == KICK_IN_PYTHON:
+            self._note_wall_tunnel(wratio)
+            self._kick()
+            return done + 1
+        return done
+
+    def _steps_before_insertion(self, n_max: int) -> int:
+        """Up to n_max: the steps from the next on that no inlet batch is due on (each step is
+        asked once: ``_no_batch_until`` remembers the last step known to be free)."""
+        if self.inserter is None:
+            return n_max
+        first = max(self.step, self._no_batch_until, self.inserter.no_batch_before() - 1) + 1
+        for s in range(first, self.step + n_max + 1):
+            if self.inserter.due(s, (s - 1) * self.dt + self.dt):
+                return s - 1 - self.step
+            self._no_batch_until = s
+        return n_max
+
+    def _finish_step(self, worst: float) -> None:
+        """The step after its kick-drift (``worst``: its largest squared displacement): checks,
+        rebuild or ghost refresh, forces, second kick."""
         t1 = time.perf_counter()
-        self.timers["integrate"] += t1 - t0
         flags = self._flags_out
         send = self._flags_in
         send[0] = worst
@@ -414,14 +482,18 @@ class Simulation:
             self.decomp.refresh_ghosts(self._owned_views, self.contact.ghost_refresh_fields,
                                        self._ghost_views)
             self.timers["ghosts"] += time.perf_counter() - t1
-        loc = self.local  # a rebuild installs new arrays
         self._compute_forces()
+        self._kick()
+
+    def _kick(self) -> None:
         t2 = time.perf_counter()
+        loc = self.local  # a rebuild installs new arrays
         kick(self.n_owned, self.dt, loc["velocity"], self.owned_only["force"], loc["mass"],
              self._omega, self._torque, self._inertia, self.rotation)
         self.timers["integrate"] += time.perf_counter() - t2
         self.step += 1
         self.time = self.step * self.dt
+        self.particle_steps += self.n_owned
 
     # ------------------------------------------------------------------ diagnostics, frames
     def diagnostics(self) -> dict:
