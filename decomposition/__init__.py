@@ -1,4 +1,5 @@
-"""Generic spatial slab decomposition of row-wise numpy data over mpi4py.
+"""Generic spatial decomposition of row-wise numpy data over mpi4py: a 3-D grid of bricks,
+slabs as its one-axis case.
 
 Independent of pdem.  mpi4py is imported only when an ``MpiComm`` is created
 (``world_comm`` avoids it entirely when no MPI launcher is detected), so
@@ -7,30 +8,37 @@ Independent of pdem.  mpi4py is imported only when an ``MpiComm`` is created
 Public names:
 
 * communicators: ``SelfComm``, ``MpiComm``, ``world_comm``, ``launcher_size``
-* geometry: ``SlabLayout``, ``uniform_cuts``, ``max_ranks``, ``balanced_cuts``, ``imbalance``
-* decomposition: ``SlabDecomposition``, ``SlabNeighbourhood``
+* geometry: ``BrickLayout``, ``choose_grid``, ``grid_cost``, ``SlabLayout``, ``uniform_cuts``,
+  ``max_ranks``, ``balanced_cuts``, ``imbalance``
+* decomposition: ``BrickDecomposition``, ``SlabDecomposition`` (the same with every rank
+  along one axis and a 1-D interface)
 * packing: ``RowSchema``, ``FieldSpec``
 * errors: ``DecompositionError``, ``MigrationError``, ``LauncherMismatchError``
 """
 
+from .brick import BrickLayout, choose_grid, grid_cost
+from .bricks import BrickDecomposition
 from .comm import MpiComm, SelfComm, launcher_size, world_comm
 from .errors import DecompositionError, LauncherMismatchError, MigrationError
 from .pack import FieldSpec, RowSchema
 from .slab import SlabLayout, balanced_cuts, imbalance, max_ranks, uniform_cuts
-from .slabs import SlabDecomposition, SlabNeighbourhood
+from .slabs import SlabDecomposition
 
 __all__ = [
     "SelfComm",
     "MpiComm",
     "world_comm",
     "launcher_size",
+    "BrickLayout",
+    "choose_grid",
+    "grid_cost",
     "SlabLayout",
     "uniform_cuts",
     "max_ranks",
     "balanced_cuts",
     "imbalance",
+    "BrickDecomposition",
     "SlabDecomposition",
-    "SlabNeighbourhood",
     "RowSchema",
     "FieldSpec",
     "DecompositionError",
