@@ -24,6 +24,7 @@ import pytest
 
 from pdem.io import CheckpointError, read_checkpoint, read_pvd
 from pdem.io.checkpoint import LAYOUT_VERSION
+from pdem.engine.state import saved_cuts
 
 HERE = Path(__file__).parent
 BASE_SCENE = HERE / "scenes" / "dense_box.toml"
@@ -88,7 +89,7 @@ RANK_SUMS = ("bookkeeping/energy_reference", "removed_energy")
 
 def assert_same_checkpoint(a: Path, b: Path, exact_sums: bool = True, same_ranks: bool = True):
     """Every dataset and COMPARED_ATTRS bit for bit; RANK_SUMS to 1e-12 unless ``exact_sums``;
-    the slab cuts (one more than the ranks) only between runs on the same rank count."""
+    the grid and cuts of the decomposition only between runs on the same rank count."""
     x, y = h5_datasets(a), h5_datasets(b)
     names = {k for k in x if k.startswith(("particles/", "contacts/", "bookkeeping/"))}
     assert names == {k for k in y if k.startswith(("particles/", "contacts/", "bookkeeping/"))}
@@ -97,7 +98,7 @@ def assert_same_checkpoint(a: Path, b: Path, exact_sums: bool = True, same_ranks
     x.update(x.pop("@attrs"))
     y.update(y.pop("@attrs"))
     for k in sorted(names) + list(COMPARED_ATTRS):
-        if k == "bookkeeping/slab_cuts" and not same_ranks:
+        if k.startswith("bookkeeping/decomposition_") and not same_ranks:
             continue
         if k in RANK_SUMS and not exact_sums:
             assert np.allclose(x[k], y[k], rtol=1e-12, atol=0), f"checkpoint {k} differs"
@@ -269,7 +270,9 @@ def test_restart_on_as_many_ranks_keeps_the_balanced_slabs(escape_reference, tmp
     ok(pdem_run(scene, tmp_path / "full", "--steps", NE, ranks=2))
     out = tmp_path / "split"
     ok(pdem_run(scene, out, "--steps", KE, ranks=2))
-    cuts = read_checkpoint(out / "checkpoint.h5").state["slab_cuts"]
+    state = read_checkpoint(out / "checkpoint.h5").state
+    assert state["decomposition_grid"].tolist() == [2, 1, 1]
+    cuts = saved_cuts(state)[0]
     lo, hi = cuts[0], cuts[-1]
     assert len(cuts) == 3 and abs(cuts[1] - 0.5 * (lo + hi)) > 1e-3, "the slabs were rebalanced"
     ok(pdem_run(scene, None, "--restart", out / "checkpoint.h5", "--steps", NE - KE, ranks=2))

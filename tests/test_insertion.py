@@ -187,7 +187,7 @@ def test_same_for_any_number_of_ranks(tmp_path):
     assert serial["contacts"] > 50 and len(serial["pair_ids"]) > 50
     for n in (2, 3):
         par = results[n]
-        assert len(par["cuts"]) == n + 1
+        assert np.prod(par["grid"]) == n
         for key in ("id", "position", "v", "omega", "radius", "mass", "type", "f", "pair_ids",
                     "pair_springs", "wall_springs", "history", "min_gaps", "insertion_state",
                     "next_id", "inserted", "requested"):

@@ -16,6 +16,8 @@ import h5py
 import numpy as np
 import pytest
 
+from pdem.engine.state import saved_cuts
+
 HERE = Path(__file__).parent
 SCENE = HERE / "scenes" / "dense_box.toml"
 SCRIPT = HERE / "mpi_scripts" / "run_state.py"
@@ -47,8 +49,9 @@ def test_bit_identical_to_serial(serial, ranks, tmp_path):
     assert serial["contacts"] > 200
     assert len(serial["pair_ids"]) > 200          # pairs with a non-zero tangential spring
     assert par["rebuilds"] > 100
-    uniform = np.linspace(par["cuts"][0], par["cuts"][-1], ranks + 1)
-    assert not np.allclose(par["cuts"], uniform), "the load balancer never moved the cuts"
+    moved = [not np.allclose(c, np.linspace(c[0], c[-1], len(c))) for c in saved_cuts(par)
+             if len(c) > 2]
+    assert any(moved), "the load balancer never moved the cuts"
     # f and torque: the forces and torques of the last step, gathered by id like the rest
     for key in ("id", "position", "v", "omega", "f", "torque", "radius", "mass", "type",
                 "pair_ids", "pair_springs", "wall_springs"):

@@ -6,7 +6,7 @@ One step (velocity Verlet, pdem.core.integrate):
    a particle gone through a wall (its centre found behind a plane, or a step across a
    rectangle, tested on rebuild steps: ``Monitor.note_rectangle_crossing``);
 3. on rebuild: store contact springs per particle, remove particles that left the domain,
-   rebalance slabs if needed, migrate, build ghosts, rebuild the pair list and restore springs;
+   rebalance the bricks if needed, migrate, build ghosts, rebuild the pair list and restore springs;
    otherwise refresh only the ghost fields that change every step;
 4. pair forces (each pair once, canonical orientation) and per-particle accumulation in partner
    id order, walls, gravity;
@@ -15,9 +15,9 @@ One step (velocity Verlet, pdem.core.integrate):
 
 The stability checks live in pdem.engine.monitor (``sim.monitor``), the state by id (frames,
 checkpoints, restart installation) in pdem.engine.state, the run loop in pdem.engine.driver.
-Slabs, ghosts and migration come from ``decomposition`` (a SlabDecomposition over the given
-communicator; insertion asks its layout which rank owns a new particle; the app builds the
-communicator). pdem never imports mpi4py.
+Bricks, ghosts and migration come from ``decomposition`` (a BrickDecomposition over the given
+communicator, its grid from ``Model.decomposition_grid``; insertion asks its layout which rank
+owns a new particle; the app builds the communicator). pdem never imports mpi4py.
 """
 from __future__ import annotations
 
@@ -26,14 +26,14 @@ import time
 
 import numpy as np
 
-from decomposition import SelfComm, SlabDecomposition, SlabLayout, uniform_cuts
+from decomposition import BrickDecomposition, SelfComm
 
 from pdem.core.contact import pair_forces
 from pdem.core.forces import accumulate_forces, wall_forces
 from pdem.engine.generate import build_particles, check_regions_in_front
 from pdem.engine.monitor import Monitor, report_lost_particles
-from pdem.engine.state import (gather_frame, global_state, restart_arrays, restart_metadata,
-                               restore_springs)
+from pdem.engine.state import (decomposition_layout, gather_frame, global_state, restart_arrays,
+                               restart_metadata, restore_springs)
 from pdem.core.integrate import gravity_potential, kick, kick_drift, kinetic_energy_stats
 from pdem.core.neighbor import (build_adjacency, build_pair_list, count_history_per_particle,
                        restore_history, store_history)
@@ -114,22 +114,17 @@ class Simulation:
         self._cross_every_step = self._rectangles and (
             0.5 * self.skin >= 2.0 * r_min * (1.0 - scene.stability.max_overlap_ratio))
 
-        axis = model.axis
-        self.axis = axis
-        cuts = uniform_cuts(self.domain_lo[axis], self.domain_hi[axis], self.comm.size)
-        saved_cuts = restart.get("slab_cuts") if restart is not None else None
-        if saved_cuts is not None and len(saved_cuts) == self.comm.size + 1:
-            # the same rank count: the balanced slabs of the run continued, so that every rank
-            # owns what it owned there (the results do not depend on it, the imbalance does)
-            cuts = np.asarray(saved_cuts, float)
-        self.decomp = SlabDecomposition(self.comm, SlabLayout(axis, cuts), self.ghost_width)
+        grid = model.decomposition_grid(self.comm.size, self.ghost_width)
+        self.decomp = BrickDecomposition(
+            self.comm, decomposition_layout(grid, self.domain_lo, self.domain_hi, restart),
+            self.ghost_width)
 
         # a continuation takes up the state of the last neighbour-list build: ownership, ghosts
         # and lists from the positions of that build (then the current positions), so that the
         # rebuild criterion (displacement since that build) fires at the very same steps
         build_position = (np.asarray(restart["position_at_build"], float) if restart is not None
                           else initial["position"])
-        owner = self.decomp.layout.owner(build_position[:, axis])
+        owner = self.decomp.layout.owner(build_position)
         mine = np.nonzero(owner == self.rank)[0]
         owned = {k: np.ascontiguousarray(initial[k][mine]) for k in
                  ("position", "velocity", "radius", "mass", "material", "gid")}
@@ -323,7 +318,7 @@ class Simulation:
             # new rows for the particles this rank owns; ids continue after every id used so far
             owned = self.inserter.insert(owned, self)
         weights = None
-        self.decomp.rebalance(owned["position"][:, self.axis], weights,
+        self.decomp.rebalance(owned["position"], weights,
                               self.scene.decomposition.imbalance_threshold)
         owned = self.decomp.migrate(owned, "position", "gid")
         owned = self._sort_for_locality(owned)

@@ -9,6 +9,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from decomposition import BrickLayout
+
 if TYPE_CHECKING:
     from pdem.io.checkpoint import Checkpoint
 
@@ -58,6 +60,38 @@ def restore_springs(sim, owned: dict, restart: dict, mine: np.ndarray) -> None:
             np.asarray(restart["wall_springs"], float).reshape(-1, sim.walls.count, H)[mine])
 
 
+def saved_cuts(restart: dict | None) -> tuple | None:
+    """The cuts of every axis (x, y, z arrays [m]) a checkpoint's run ended with, or None:
+    ``decomposition_grid`` (3,) with ``decomposition_cuts`` (the px + 1, py + 1, pz + 1 cuts
+    one after the other), or in a checkpoint written before bricks ``slab_cuts`` (ranks + 1
+    cuts along the slab axis, which it does not name: returned as a 1-tuple)."""
+    if restart is None:
+        return None
+    grid = restart.get("decomposition_grid")
+    if grid is not None and len(grid) == 3:
+        flat = np.asarray(restart["decomposition_cuts"], float)
+        return tuple(np.split(flat, np.cumsum(np.asarray(grid, np.int64) + 1)[:2]))
+    cuts = restart.get("slab_cuts")
+    return None if cuts is None or len(cuts) < 2 else (np.asarray(cuts, float),)
+
+
+def decomposition_layout(grid, lo, hi, restart: dict | None) -> BrickLayout:
+    """Bricks ``grid`` over the domain ``lo``..``hi`` [m]: uniform, or on a restart with the same
+    grid the cuts the load balancer had moved there, so that every rank owns what it owned
+    in the run continued (the results do not depend on it, the imbalance does). Cuts of a
+    checkpoint written before bricks serve a grid of slabs over as many ranks."""
+    layout = BrickLayout.uniform(grid, lo, hi)
+    saved = saved_cuts(restart)
+    if saved is None:
+        return layout
+    if len(saved) == 3 and tuple(len(c) - 1 for c in saved) == tuple(grid):
+        return BrickLayout(saved)
+    cut = [a for a in range(3) if grid[a] > 1]
+    if len(saved) == 1 and len(cut) == 1 and len(saved[0]) == grid[cut[0]] + 1:
+        return layout.with_cuts(cut[0], saved[0])
+    return layout
+
+
 def restart_metadata(sim) -> dict:
     """Bookkeeping a checkpoint needs besides the particle state (collective)."""
     mine = (list(sim.removed_ids), list(sim.removed_energies))
@@ -77,7 +111,8 @@ def restart_metadata(sim) -> dict:
         "removed_ids": ids[by_id], "removed_energies": energies[by_id],
         "removed_energy": removed_energy, "rebuilds": sim.rebuilds,
         "skin": sim.skin, "ghost_width": sim.ghost_width,
-        "slab_cuts": np.asarray(sim.decomp.layout.cuts, float),
+        "decomposition_grid": np.asarray(sim.decomp.layout.grid, np.int64),
+        "decomposition_cuts": np.concatenate(sim.decomp.layout.cuts).astype(float),
         "last_overlap_ratio": ratio, "last_contacts": contacts,
         "last_wall_contacts": wall_contacts,
         "energy_reference": np.array(reference if reference else [], float),
@@ -223,12 +258,16 @@ def load_checkpoint_collective(path: Path, scene, comm) -> "Checkpoint":
         try:
             ck = read_checkpoint(path)
             mine = resolved_scene(scene)
-            if ck.physics_sha256 != physics_digest(mine):
+            # recomputed from the stored scene (which the checkpoint's digest covers) rather
+            # than taken from the stored hash: which keys count as physics is this pdem's rule,
+            # not the writer's
+            theirs = physics_digest(ck.scene_resolved)
+            if theirs != physics_digest(mine):
                 diffs = "; ".join(scene_differences(ck.scene_resolved, mine))
                 raise CheckpointError(
                     f"{path}: checkpoint belongs to another scene: it was written for scene "
                     f"{ck.scene_name!r} ({ck.scene_source}, physics hash "
-                    f"{ck.physics_sha256[:12]}), but the scene given is {scene.name!r} "
+                    f"{theirs[:12]}), but the scene given is {scene.name!r} "
                     f"({scene.source}, physics hash {physics_digest(mine)[:12]}); they differ in "
                     f"{diffs or 'their physics settings'}; restart with the scene the checkpoint "
                     "was written for (its text is stored in the checkpoint, /scene/toml)")

@@ -19,9 +19,13 @@ Layout of ``checkpoint.h5`` (layout version :data:`LAYOUT_VERSION`)::
                             (the group is empty for contact models without history)
     /bookkeeping/<name>     removed_ids (int64, sorted), removed_energies (float64 [J], the
                             kinetic + gravitational energy each of them carried out, same
-                            order), energy_reference (float64, 0 or 2 values), slab_cuts
-                            (float64 [m], ranks + 1 slab boundaries; a restart on as many ranks
-                            takes them up)
+                            order), energy_reference (float64, 0 or 2 values),
+                            decomposition_grid (int64 (3,): bricks along x, y, z),
+                            decomposition_cuts (float64 [m]: the px + 1 cuts along x, then the
+                            py + 1 along y, then the pz + 1 along z; a restart on the same grid
+                            takes them up); a checkpoint written before bricks has slab_cuts
+                            instead (float64 [m], ranks + 1 cuts along the slab axis), which is
+                            still read
     /random                 empty group: the only random numbers drawn during a run are those
                             of particle insertion, whose generator states are in /insertion
     /insertion              state: JSON of ``pdem.engine.insertion.Inserter.state()`` (progress and
@@ -62,7 +66,9 @@ FORMAT_NAME = "pdem-checkpoint"
 PARTICLE_FIELDS = ("id", "position", "v", "omega", "radius", "mass", "type", "f", "torque",
                    "position_at_build")
 CONTACT_FIELDS = ("pair_ids", "pair_springs", "wall_springs")
-BOOKKEEPING_FIELDS = ("removed_ids", "removed_energies", "energy_reference", "slab_cuts")
+BOOKKEEPING_FIELDS = ("removed_ids", "removed_energies", "energy_reference", "decomposition_grid",
+                      "decomposition_cuts")
+_INTEGER_BOOKKEEPING = ("removed_ids", "decomposition_grid")
 # scalar bookkeeping: name -> type
 SCALARS = {"step": int, "time": float, "dt": float, "n_total_initial": int, "removed": int,
            "removed_energy": float, "rebuilds": int, "skin": float, "ghost_width": float,
@@ -70,9 +76,10 @@ SCALARS = {"step": int, "time": float, "dt": float, "n_total_initial": int, "rem
            "last_contacts": int, "last_wall_contacts": int}
 # parts of a resolved scene that may change between a run and its continuation: they do not
 # enter the physics (where output goes, how long to run, what the scene is called, which
-# --set items produced the values, which are themselves compared)
+# --set items produced the values, which are themselves compared, and how space is split over
+# the ranks, which leaves every result bit for bit the same)
 NON_PHYSICS_KEYS = ("name", "source", "description", "output", "simulation.duration",
-                    "overrides")
+                    "overrides", "decomposition")
 
 
 class CheckpointError(ValueError):
@@ -181,7 +188,8 @@ def write_checkpoint(path: Path, state: dict, *, scene_toml: str, scene_resolved
     for k in BOOKKEEPING_FIELDS:
         v = state.get(k)
         datasets[f"bookkeeping/{k}"] = np.ascontiguousarray(
-            np.asarray(v if v is not None else [], np.int64 if k == "removed_ids" else float))
+            np.asarray(v if v is not None else [],
+                       np.int64 if k in _INTEGER_BOOKKEEPING else float))
     toml_bytes = scene_toml.encode("utf-8")
     resolved_text = json.dumps(scene_resolved, sort_keys=True)
     scalars = {k: typ(state[k]) for k, typ in SCALARS.items()}
@@ -292,7 +300,12 @@ def _read_open(h5, path: Path) -> Checkpoint:
     for k in CONTACT_FIELDS:
         if f"contacts/{k}" in h5:
             datasets[f"contacts/{k}"] = h5[f"contacts/{k}"][()]
-    for k in BOOKKEEPING_FIELDS:
+    bookkeeping = list(BOOKKEEPING_FIELDS)
+    if "bookkeeping/decomposition_grid" not in h5 and "bookkeeping/slab_cuts" in h5:
+        # written before the brick decomposition: the cuts of the slab axis
+        bookkeeping = [k for k in bookkeeping if not k.startswith("decomposition_")]
+        bookkeeping.append("slab_cuts")
+    for k in bookkeeping:
         name = f"bookkeeping/{k}"
         if name not in h5:
             raise CheckpointError(f"{where}: incomplete checkpoint: no /{name}")

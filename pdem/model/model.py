@@ -5,19 +5,23 @@ of re-deriving it from the raw :class:`pdem.scene.Scene`.
 material index and densities, the walls, gravity, the domain, the rotation and history flags,
 the decomposition axis and the pile axes. What also depends on the particles present (the
 time-step report, the skin and ghost width) is resolved by :meth:`Model.time_step` and
-:meth:`Model.neighbour_widths` from the particle arrays, once per simulation."""
+:meth:`Model.neighbour_widths` from the particle arrays, once per simulation, and the grid of
+bricks, which also depends on the rank count, by :meth:`Model.decomposition_grid`."""
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from decomposition import choose_grid
 
 from pdem.core.materials import material_index
 from pdem.core.timestep import TimeStepReport, choose_time_step, compute_limits
 from pdem.core.walls import WALL_PLANE, WallSet
 from pdem.model.contact import ContactModel
-from pdem.scene import Scene
+from pdem.scene import Scene, SceneError
 
 AXES = {"x": 0, "y": 1, "z": 2}
 
@@ -36,17 +40,20 @@ def pile_axes(gravity, lo, hi) -> tuple[int, int]:
     return up, longest_axis(extent, [k for k in range(3) if k != up])
 
 
+def normal_to_gravity(gravity) -> list[int]:
+    """The axes normal to gravity (all three without gravity, or when none is normal to it)."""
+    g = np.abs(np.asarray(gravity, float))
+    candidates = [k for k in range(3) if g[k] <= 1e-12 * max(g.max(), 1e-300)] if g.max() > 0 else [0, 1, 2]
+    return candidates or [0, 1, 2]
+
+
 def decomposition_axis(choice: str, gravity, lo, hi) -> int:
     """The slab axis: ``choice`` ("x", "y", "z"), or for "auto" the longest domain axis normal
     to gravity (any axis without gravity, or when none is normal to it)."""
     if choice != "auto":
         return AXES[choice]
     extent = np.asarray(hi, float) - np.asarray(lo, float)
-    g = np.abs(np.asarray(gravity, float))
-    candidates = [k for k in range(3) if g[k] <= 1e-12 * max(g.max(), 1e-300)] if g.max() > 0 else [0, 1, 2]
-    if not candidates:
-        candidates = [0, 1, 2]
-    return longest_axis(extent, candidates)
+    return longest_axis(extent, normal_to_gravity(gravity))
 
 
 def rayleigh_time(scene, reduction: float) -> float:
@@ -73,7 +80,7 @@ class Model:
     gravity: np.ndarray          # (3,) [m/s^2]
     domain_lo: np.ndarray        # (3,) [m]
     domain_hi: np.ndarray        # (3,) [m]
-    axis: int                    # slab axis of the decomposition
+    axis: int                    # slab axis of the decomposition (when slabs are asked for)
     up_axis: int
     long_axis: int
 
@@ -121,6 +128,27 @@ class Model:
         skin = self.scene.neighbor.skin if self.scene.neighbor.skin is not None else 0.3 * r_max
         skin = float(skin) if skin > 0 else 1e-6
         return skin, 2.0 * r_max + skin
+
+    def decomposition_grid(self, size: int, ghost_width: float) -> tuple[int, int, int]:
+        """Bricks along x, y, z for ``size`` ranks: ``[decomposition] grid`` (its product must
+        be ``size``, else a SceneError), slabs along ``axis`` when the scene names one, else
+        the grid of the smallest ghost surface whose bricks are >= ``ghost_width`` [m] wide
+        (decomposition.choose_grid), cutting only axes normal to gravity while such a grid
+        exists: a settling bed fills the box unevenly along gravity, so cuts normal to it
+        would have to follow the bed."""
+        d = self.scene.decomposition
+        if d.grid is not None:
+            if math.prod(d.grid) != size:
+                text = "[" + ", ".join(str(p) for p in d.grid) + "]"
+                raise SceneError(
+                    f"{self.scene.source}: decomposition.grid = {text}: px * py * pz = "
+                    f"{math.prod(d.grid)}, but the run has {size} rank(s); allowed: 3 integers "
+                    f">= 1 whose product is {size}, or no grid (chosen from the box)")
+            return tuple(d.grid)
+        if d.axis != "auto":
+            return tuple(size if k == self.axis else 1 for k in range(3))
+        return choose_grid(self.domain_lo, self.domain_hi, size, ghost_width,
+                           normal_to_gravity(self.gravity))
 
     def smallest_radius(self, radius: np.ndarray) -> float:
         """The smallest sphere present (``radius``) or yet to be poured [m] (0 if none)."""

@@ -6,14 +6,14 @@ from typing import Tuple
 
 from pdem.scene.reader import _Reader, _count, _fmt, _interval, _type_name, _up_to
 from pdem.scene.types import (DECOMPOSITION_AXES, EXTRA_FIELDS, MAX_COEFFICIENT,
-                              MAX_ENERGY_GROWTH, MAX_LENGTH, MAX_TIME, MAX_WALL_TIME,
+                              MAX_ENERGY_GROWTH, MAX_LENGTH, MAX_RANKS, MAX_TIME, MAX_WALL_TIME,
                               OUTPUT_FORMATS, DecompositionSettings, NeighborSettings,
                               OutputSettings, StabilitySettings)
 
 _OUTPUT_KEYS = ("interval", "diagnostics_every", "progress_every", "formats", "extra_fields",
                 "checkpoint_interval")
 _NEIGHBOR_KEYS = ("skin",)
-_DECOMPOSITION_KEYS = ("axis", "imbalance_threshold")
+_DECOMPOSITION_KEYS = ("axis", "imbalance_threshold", "grid")
 _STABILITY_KEYS = ("max_overlap_ratio", "energy_growth", "max_dt_ratio",
                    "max_restitution_error", "max_energy_gain")
 
@@ -61,6 +61,25 @@ def _choice_list(r: _Reader, t: dict, key: str, path: str, allowed: Tuple[str, .
     return tuple(seen)
 
 
+def _grid(r: _Reader, t: dict, axis: str):
+    """``grid = [px, py, pz]``: bricks along x, y, z (their product must be the rank count,
+    which the simulation checks); None when absent."""
+    if "grid" not in t:
+        return None
+    value = t["grid"]
+    what = (f"3 integers [px, py, pz] in [1, {MAX_RANKS}], the bricks along x, y and z "
+            "(their product is the number of ranks)")
+    if (not isinstance(value, list) or len(value) != 3
+            or not all(isinstance(v, int) and not isinstance(v, bool) for v in value)):
+        raise r.fail("decomposition.grid", f"must be {what}", value)
+    if not all(1 <= v <= MAX_RANKS for v in value):
+        raise r.fail("decomposition.grid", f"must be {what}", value)
+    if axis != "auto":
+        raise r.fail("decomposition.grid", f"cannot be combined with decomposition.axis = "
+                     f"{_fmt(axis)} (slabs along {axis}); give one of them", value)
+    return tuple(int(v) for v in value)
+
+
 def _parse_optional_sections(r: _Reader, doc: dict):
     t = r.table(doc, "neighbor", "neighbor", required=False)
     r.check_keys(t, "neighbor", _NEIGHBOR_KEYS)
@@ -68,11 +87,13 @@ def _parse_optional_sections(r: _Reader, doc: dict):
                                               _up_to(MAX_LENGTH), "m"))
     t = r.table(doc, "decomposition", "decomposition", required=False)
     r.check_keys(t, "decomposition", _DECOMPOSITION_KEYS)
+    axis = r.choice(t, "axis", "decomposition.axis", DECOMPOSITION_AXES, "auto")
     decomposition = DecompositionSettings(
-        axis=r.choice(t, "axis", "decomposition.axis", DECOMPOSITION_AXES, "auto"),
+        axis=axis,
         imbalance_threshold=r.number(t, "imbalance_threshold",
                                      "decomposition.imbalance_threshold", 1.1,
                                      _interval(1.0, MAX_COEFFICIENT, False, True)),
+        grid=_grid(r, t, axis),
     )
     t = r.table(doc, "stability", "stability", required=False)
     r.check_keys(t, "stability", _STABILITY_KEYS)

@@ -135,8 +135,9 @@ class NeighborSettings:
 
 @dataclass(frozen=True)
 class DecompositionSettings:
-    axis: str = "auto"               # "auto" | "x" | "y" | "z"
+    axis: str = "auto"               # "auto" | "x" | "y" | "z" (slabs along it)
     imbalance_threshold: float = 1.1
+    grid: Optional[Tuple[int, int, int]] = None  # bricks along x, y, z; None: chosen
 
 
 @dataclass(frozen=True)
@@ -198,6 +199,7 @@ MIN_MODULUS, MAX_MODULUS = 1e3, 1e13        # Pa: soft gels to 10x diamond
 MIN_DENSITY, MAX_DENSITY = 1.0, 1e5          # kg/m^3
 MAX_STIFFNESS_REDUCTION = 1e6
 MAX_COUNT = 10 ** 8       # particles per block or inlet
+MAX_RANKS = 10 ** 6       # bricks along one axis of [decomposition] grid
 MAX_SEED = 2 ** 63 - 1    # stored as int64
 MAX_COEFFICIENT = 100.0   # friction, rolling friction, stability tolerances
 MAX_ENERGY_GROWTH = 1e12  # pdem.app.sweep measures unstable impacts with the monitor relaxed to it

@@ -30,13 +30,13 @@ def main():
     if comm.rank == 0:
         assert all(s == states[0] for s in states), "insertion state differs between ranks"
         assert all(c == counts[0] for c in counts), "next_id differs between ranks"
-        np.savez(out, size=comm.size, cuts=sim.decomp.layout.cuts, contacts=diag["contacts"],
+        np.savez(out, size=comm.size, grid=sim.decomp.layout.grid, contacts=diag["contacts"],
                  particles=diag["particles"], next_id=sim.next_id,
                  inserted=ins.inserted, requested=ins.requested, history=hist, min_gaps=gaps,
                  insertion_state=np.array(states[0]), rebuilds=sim.rebuilds, **state)
         print(f"ranks {comm.size} particles {diag['particles']} contacts {diag['contacts']} "
-              f"inserted {ins.inserted}/{ins.requested} cuts "
-              f"{np.round(sim.decomp.layout.cuts, 4).tolist()}")
+              f"inserted {ins.inserted}/{ins.requested} grid {sim.decomp.layout.grid} cuts "
+              f"{[np.round(c, 4).tolist() for c in sim.decomp.layout.cuts]}")
 
 
 if __name__ == "__main__":

@@ -25,10 +25,11 @@ def main():
     state = sim.global_state()
     meta = sim.restart_metadata()
     if comm.rank == 0:
-        np.savez(out, size=comm.size, cuts=sim.decomp.layout.cuts, contacts=diag["contacts"],
+        np.savez(out, size=comm.size, contacts=diag["contacts"],
                  **{k: v for k, v in meta.items()}, **state)
+        cuts = [np.round(c, 4).tolist() for c in sim.decomp.layout.cuts]
         print(f"ranks {comm.size} rebuilds {sim.rebuilds} contacts {diag['contacts']} "
-              f"particles {diag['particles']} cuts {np.round(sim.decomp.layout.cuts, 4).tolist()}")
+              f"particles {diag['particles']} grid {sim.decomp.layout.grid} cuts {cuts}")
 
 
 if __name__ == "__main__":
