@@ -19,6 +19,7 @@ outer bounds (nothing is ever cut or balanced along it).  Lengths are in the cal
 from __future__ import annotations
 
 import itertools
+import math
 
 import numpy as np
 
@@ -180,8 +181,9 @@ def choose_grid(lo, hi, size: int, min_width: float, axes=(0, 1, 2)) -> tuple[in
     (:func:`grid_cost`) whose bricks are all at least ``min_width`` wide.
 
     ``lo``, ``hi``: corners of the box (3,). ``axes``: the axes that may be cut first; only
-    when no grid over them fits are the other axes cut too. Ties go to the grid with more
-    parts along the lower axes (a slab along the first of two equally long axes).
+    when no grid over them fits are the other axes cut too, and then among grids of equal
+    surface the one with the fewest bricks along them. Remaining ties go to the grid with
+    more parts along the lower axes (a slab along the first of two equally long axes).
     Raises ``DecompositionError`` when no grid of ``size`` bricks fits.
     """
     size = int(size)
@@ -196,14 +198,18 @@ def choose_grid(lo, hi, size: int, min_width: float, axes=(0, 1, 2)) -> tuple[in
     else:
         fit = [max_ranks(lo[a], hi[a], min_width) for a in range(3)]
 
+    first = set(axes)
+
     def best(allowed):
         grids = [g for g in _factorisations(size)
                  if all(g[a] == 1 or (a in allowed and g[a] <= fit[a]) for a in range(3))]
         if not grids:
             return None
-        return min(grids, key=lambda g: (grid_cost(g, lo, hi), tuple(-p for p in g)))
+        return min(grids, key=lambda g: (grid_cost(g, lo, hi),
+                                         math.prod(g[a] for a in range(3) if a not in first),
+                                         tuple(-p for p in g)))
 
-    grid = best(set(axes)) or best({0, 1, 2})
+    grid = best(first) or best({0, 1, 2})
     if grid is None:
         raise DecompositionError(
             f"{size} ranks cannot be arranged in a grid of bricks at least {min_width:.6g} wide "

@@ -79,7 +79,8 @@ def decomposition_layout(grid, lo, hi, restart: dict | None) -> BrickLayout:
     """Bricks ``grid`` over the domain ``lo``..``hi`` [m]: uniform, or on a restart with the same
     grid the cuts the load balancer had moved there, so that every rank owns what it owned
     in the run continued (the results do not depend on it, the imbalance does). Cuts of a
-    checkpoint written before bricks serve a grid of slabs over as many ranks."""
+    checkpoint written before bricks serve a grid of slabs over as many ranks along an axis
+    they span."""
     layout = BrickLayout.uniform(grid, lo, hi)
     saved = saved_cuts(restart)
     if saved is None:
@@ -87,8 +88,11 @@ def decomposition_layout(grid, lo, hi, restart: dict | None) -> BrickLayout:
     if len(saved) == 3 and tuple(len(c) - 1 for c in saved) == tuple(grid):
         return BrickLayout(saved)
     cut = [a for a in range(3) if grid[a] > 1]
-    if len(saved) == 1 and len(cut) == 1 and len(saved[0]) == grid[cut[0]] + 1:
-        return layout.with_cuts(cut[0], saved[0])
+    if len(saved) == 1 and len(cut) == 1:
+        # the slab axis is not stored: cuts that span the domain along it are taken for it
+        a, cuts = cut[0], saved[0]
+        if len(cuts) == grid[a] + 1 and cuts[0] == lo[a] and cuts[-1] == hi[a]:
+            return layout.with_cuts(a, cuts)
     return layout
 
 

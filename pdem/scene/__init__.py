@@ -134,8 +134,15 @@ Sections and keys ("required" = no default; every other key may be left out):
     time between checkpoints (default: none; a checkpoint is still written at the end of every
     run and when the run is interrupted).
 ``[neighbor]`` (optional): ``skin`` > 0 [m] (default ``None``: 0.3 x largest radius).
-``[decomposition]`` (optional): ``axis`` = ``"auto"`` | ``"x"`` | ``"y"`` | ``"z"`` (default
-    auto); ``imbalance_threshold`` > 1 (default 1.1).
+``[decomposition]`` (optional): how space is split over the MPI ranks (results are bit for bit
+    the same whatever the split): ``grid`` = ``[px, py, pz]``, 3 integers >= 1, the bricks along
+    x, y and z, whose product must be the number of ranks (checked at start, a SceneError
+    otherwise); or ``axis`` = ``"x"`` | ``"y"`` | ``"z"``: slabs along that axis (not together
+    with ``grid``); by default (``axis = "auto"``, no ``grid``) the grid of the smallest ghost
+    surface whose bricks are all at least the ghost width wide, cutting only axes normal to
+    gravity while that is possible (on 2 or 3 ranks: slabs along the longest of them);
+    ``imbalance_threshold`` > 1 (default 1.1): the cuts of each axis move when the particle
+    counts of the ranks (max / mean) exceed it.
 ``[stability]`` (optional): ``max_overlap_ratio`` in (0, 1) (default 0.05); ``energy_growth`` > 0
 (default 0.05): the run stops when kinetic plus gravitational energy rises above its initial value
 by this fraction of the releasable energy (kinetic energy plus m |g| times the height above the
