@@ -13,6 +13,9 @@ One step (velocity Verlet, pdem.core.integrate):
 5. second half kick;
 6. on trigger steps: diagnostics (one gather of partials), frames.
 
+On one rank, the steps between two such events that need no Python (no rebuild, insertion or
+failed check) run in one compiled call (``advance_up_to``, pdem.engine.stepping).
+
 The stability checks live in pdem.engine.monitor (``sim.monitor``), the state by id (frames,
 checkpoints, restart installation) in pdem.engine.state, the run loop in pdem.engine.driver.
 Bricks, ghosts and migration come from ``decomposition`` (a BrickDecomposition over the given
@@ -31,11 +34,12 @@ from decomposition import BrickDecomposition, SelfComm
 from pdem.core.contact import pair_forces
 from pdem.core.forces import accumulate_forces, wall_forces
 from pdem.engine.generate import build_particles, check_regions_in_front
-from pdem.engine.monitor import Monitor, report_lost_particles
+from pdem.engine.monitor import Monitor
 from pdem.engine.state import (decomposition_layout, gather_frame, global_state, restart_arrays,
-                               restart_metadata, restore_springs)
-from pdem.core.integrate import gravity_potential, kick, kick_drift, kinetic_energy_stats
-from pdem.core.steps import FINISH_IN_PYTHON, KICK_IN_PYTHON, quiet_steps
+                               diagnostics_row, restart_metadata, restore_bookkeeping,
+                               restore_springs)
+from pdem.engine.stepping import advance_up_to
+from pdem.core.integrate import kick, kick_drift
 from pdem.core.neighbor import (build_adjacency, build_pair_list, count_history_per_particle,
                                 locality_order, restore_history, store_history)
 from pdem.core.walls import build_wall_list
@@ -192,21 +196,7 @@ class Simulation:
         if restart is None:
             self._compute_forces()
         else:
-            self.step = int(restart["step"])
-            self.time = float(restart["time"])
-            # rank 0 carries the totals so far; every count and energy is summed over ranks
-            self.removed = int(restart["removed"]) if self.rank == 0 else 0
-            self.removed_ids = [int(i) for i in restart["removed_ids"]] if self.rank == 0 else []
-            self.removed_energies = ([float(e) for e in restart["removed_energies"]]
-                                     if self.rank == 0 else [])
-            self.removed_energy = float(restart["removed_energy"]) if self.rank == 0 else 0.0
-            self.rebuilds = int(restart["rebuilds"])
-            self.last_overlap_ratio = float(restart["last_overlap_ratio"])
-            if restart.get("energy_reference") is not None and len(restart["energy_reference"]):
-                self.monitor.energy_reference = tuple(float(x) for x in restart["energy_reference"])
-            # per-rank contact counts are only used in diagnostics, which recomputes after a step
-            self.last_contacts = int(restart["last_contacts"]) if self.rank == 0 else 0
-            self.last_wall_contacts = int(restart["last_wall_contacts"]) if self.rank == 0 else 0
+            restore_bookkeeping(self, restart)
 
     def _install(self, owned: dict, initial: bool = False, build_position=None) -> None:
         """Make ``owned`` the owned rows, build ghosts, the pair list and restore springs.
@@ -402,55 +392,8 @@ class Simulation:
 
     def advance_up_to(self, n_max: int) -> int:
         """Advance by 1 to ``n_max`` steps, the same steps as as many ``advance()`` calls; returns
-        how many. On one rank, steps in which Python has nothing to do (no rebuild, no insertion,
-        no check that fails) run in one compiled call (pdem.core.steps); then the particle count
-        is the same for all of them."""
-        if not self._fused or self.monitor.pending_tunnel is not None:
-            self.advance()
-            return 1
-        n = self._steps_before_insertion(n_max)
-        if n == 0:   # a batch is due on the next step: a rebuild, in Python
-            self.advance()
-            return 1
-        t0 = time.perf_counter()
-        loc = self.local
-        done, status, worst, contacts, wall_contacts, ratio, wratio = quiet_steps(
-            n, self.dt, (0.5 * self.skin) ** 2, self.scene.stability.max_overlap_ratio,
-            self.last_overlap_ratio, self.n_owned, loc["position"], loc["velocity"],
-            self.owned_only["force"], loc["mass"], self._omega, self._torque, self._inertia,
-            self.rotation, self.pos_at_build, loc["radius"], loc["material"], self.params,
-            self.contact.normal_id, self.contact.tangential_id, self.contact.rolling_id,
-            self.pair_lo, self.pair_hi, self.pair_hist, self.pair_force, self.pair_torque,
-            self.pair_roll, self.pair_touch, self.pair_scratch, self.wall_start,
-            self.wall_index, self.wall_geometry, self.wall_hist_flat, self.wall_force,
-            self.adj_start, self.adj_pair, self.adj_mid, self.gravity)
-        self.timers["steps"] += time.perf_counter() - t0
-        if contacts >= 0:
-            self.last_contacts, self.last_wall_contacts = contacts, wall_contacts
-            self.last_overlap_ratio = ratio
-        self.step += done
-        self.time = self.step * self.dt
-        self.particle_steps += done * self.n_owned
-        if status == FINISH_IN_PYTHON:
-            self._finish_step(worst)
-            return done + 1
-        if status == KICK_IN_PYTHON:
-            self._note_wall_tunnel(wratio)
-            self._kick()
-            return done + 1
-        return done
-
-    def _steps_before_insertion(self, n_max: int) -> int:
-        """Up to n_max: the steps from the next on that no inlet batch is due on (each step is
-        asked once: ``_no_batch_until`` remembers the last step known to be free)."""
-        if self.inserter is None:
-            return n_max
-        first = max(self.step, self._no_batch_until, self.inserter.no_batch_before() - 1) + 1
-        for s in range(first, self.step + n_max + 1):
-            if self.inserter.due(s, (s - 1) * self.dt + self.dt):
-                return s - 1 - self.step
-            self._no_batch_until = s
-        return n_max
+        how many (pdem.engine.stepping: on one rank, quiet steps in one compiled call)."""
+        return advance_up_to(self, n_max)
 
     def _finish_step(self, worst: float) -> None:
         """The step after its kick-drift (``worst``: its largest squared displacement): checks,
@@ -492,44 +435,9 @@ class Simulation:
 
     # ------------------------------------------------------------------ diagnostics, frames
     def diagnostics(self) -> dict:
-        """Global diagnostics row (collective: every rank must call it).
-
-        Also records the energy balance that ``check_energy`` tests."""
-        t0 = time.perf_counter()
-        loc = self.local
-        n = self.n_owned
-        kmax, krow, ktot = kinetic_energy_stats(n, loc["velocity"], loc["mass"],
-                                                self._omega, self._inertia, self.rotation)
-        kid = int(loc["gid"][krow]) if krow >= 0 else -1
-        potential, total_mass = gravity_potential(n, loc["position"], loc["mass"], self.gravity)
-        # the releasable energy is only needed for the monitor's reference (check_energy)
-        releasable = (ktot + potential
-                      - self.monitor.lowest_potential(loc["radius"][:n], loc["mass"][:n])
-                      if self.monitor.energy_reference is None else 0.0)
-        sums = self.comm.allreduce_array(
-            np.array([float(n), float(self.last_contacts), float(self.last_wall_contacts),
-                      ktot, float(self.removed), potential, releasable, self.removed_energy]),
-            "sum")
-        best, best_id = self.comm.maxloc(float(kmax), kid)
-        ratio = self.comm.allreduce(float(self.last_overlap_ratio), "max")
-        counts = self.comm.allgather(n)
-        mean = sum(counts) / len(counts)
-        imbalance = max(counts) / mean if mean > 0 else 1.0
-        self.timers["diagnostics"] += time.perf_counter() - t0
-        row = {
-            "step": self.step, "time": self.time, "particles": int(sums[0]),
-            "contacts": int(sums[1]), "wall_contacts": int(sums[2]),
-            "max_kinetic_energy": max(best, 0.0), "max_kinetic_energy_id": int(best_id),
-            "total_kinetic_energy": float(sums[3]), "max_overlap_ratio": ratio,
-            "removed": int(sums[4]), "imbalance": imbalance,
-        }
-        expected = self.next_id - int(sums[4])
-        if int(sums[0]) != expected:
-            report_lost_particles(self.comm, self.local["gid"][:n], self.removed_ids,
-                                  self.next_id, self.step, expected, int(sums[0]))
-        energy = float(sums[3] + sums[5] + sums[7])
-        self.monitor.last_energy = (energy, float(sums[6]), best, best_id)
-        return row
+        """Global diagnostics row (collective: every rank must call it); also records the energy
+        balance that ``check_energy`` tests (pdem.engine.state.diagnostics_row)."""
+        return diagnostics_row(self)
 
     # ------------------------------------------------------------------ checks, state by id
     def check_energy(self) -> None:

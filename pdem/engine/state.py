@@ -1,15 +1,20 @@
 """The state of a simulation by particle id, independent of the rank count: frames and the full
 state gathered to rank 0, the checkpoint written from it, and the helpers that install a
 checkpoint's state into a new :class:`pdem.engine.simulation.Simulation` (springs, bookkeeping,
-insertion progress). Every function taking ``sim`` is collective unless it says otherwise."""
+insertion progress), and the diagnostics row reduced over ranks. Every function taking ``sim``
+is collective unless it says otherwise."""
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from decomposition import BrickLayout
+
+from pdem.core.integrate import gravity_potential, kinetic_energy_stats
+from pdem.engine.monitor import report_lost_particles
 
 if TYPE_CHECKING:
     from pdem.io.checkpoint import Checkpoint
@@ -283,3 +288,64 @@ def load_checkpoint_collective(path: Path, scene, comm) -> "Checkpoint":
     if result[0] == "error":
         raise CheckpointError(result[1])
     return result[1]
+
+
+def restore_bookkeeping(sim, restart: dict) -> None:
+    """Step, time, removals, rebuild count, overlap and energy reference of a checkpoint, put
+    into a freshly installed ``sim``: rank 0 carries the totals so far (every count and energy is
+    summed over ranks)."""
+    root = sim.rank == 0
+    sim.step = int(restart["step"])
+    sim.time = float(restart["time"])
+    sim.removed = int(restart["removed"]) if root else 0
+    sim.removed_ids = [int(i) for i in restart["removed_ids"]] if root else []
+    sim.removed_energies = [float(e) for e in restart["removed_energies"]] if root else []
+    sim.removed_energy = float(restart["removed_energy"]) if root else 0.0
+    sim.rebuilds = int(restart["rebuilds"])
+    sim.last_overlap_ratio = float(restart["last_overlap_ratio"])
+    if restart.get("energy_reference") is not None and len(restart["energy_reference"]):
+        sim.monitor.energy_reference = tuple(float(x) for x in restart["energy_reference"])
+    # per-rank contact counts are only used in diagnostics, which recomputes after a step
+    sim.last_contacts = int(restart["last_contacts"]) if root else 0
+    sim.last_wall_contacts = int(restart["last_wall_contacts"]) if root else 0
+
+
+def diagnostics_row(sim) -> dict:
+    """Global diagnostics row (collective: every rank must call it).
+
+    Also records the energy balance that ``check_energy`` tests."""
+    t0 = time.perf_counter()
+    loc = sim.local
+    n = sim.n_owned
+    kmax, krow, ktot = kinetic_energy_stats(n, loc["velocity"], loc["mass"],
+                                            sim._omega, sim._inertia, sim.rotation)
+    kid = int(loc["gid"][krow]) if krow >= 0 else -1
+    potential, total_mass = gravity_potential(n, loc["position"], loc["mass"], sim.gravity)
+    # the releasable energy is only needed for the monitor's reference (check_energy)
+    releasable = (ktot + potential
+                  - sim.monitor.lowest_potential(loc["radius"][:n], loc["mass"][:n])
+                  if sim.monitor.energy_reference is None else 0.0)
+    sums = sim.comm.allreduce_array(
+        np.array([float(n), float(sim.last_contacts), float(sim.last_wall_contacts),
+                  ktot, float(sim.removed), potential, releasable, sim.removed_energy]),
+        "sum")
+    best, best_id = sim.comm.maxloc(float(kmax), kid)
+    ratio = sim.comm.allreduce(float(sim.last_overlap_ratio), "max")
+    counts = sim.comm.allgather(n)
+    mean = sum(counts) / len(counts)
+    imbalance = max(counts) / mean if mean > 0 else 1.0
+    sim.timers["diagnostics"] += time.perf_counter() - t0
+    row = {
+        "step": sim.step, "time": sim.time, "particles": int(sums[0]),
+        "contacts": int(sums[1]), "wall_contacts": int(sums[2]),
+        "max_kinetic_energy": max(best, 0.0), "max_kinetic_energy_id": int(best_id),
+        "total_kinetic_energy": float(sums[3]), "max_overlap_ratio": ratio,
+        "removed": int(sums[4]), "imbalance": imbalance,
+    }
+    expected = sim.next_id - int(sums[4])
+    if int(sums[0]) != expected:
+        report_lost_particles(sim.comm, sim.local["gid"][:n], sim.removed_ids,
+                              sim.next_id, sim.step, expected, int(sums[0]))
+    energy = float(sums[3] + sums[5] + sums[7])
+    sim.monitor.last_energy = (energy, float(sums[6]), best, best_id)
+    return row

@@ -1,0 +1,63 @@
+"""Advancing a Simulation to its driver's next event: on one rank, the quiet steps in between run
+in one compiled call (pdem.core.steps.quiet_steps), with Python taking over exactly where the
+step-by-step path (Simulation.advance) would act: a rebuild, an insertion, a check that fails, a
+wall overlap above a radius. Both paths give the same bits."""
+from __future__ import annotations
+
+import time
+
+from pdem.core.steps import FINISH_IN_PYTHON, KICK_IN_PYTHON, quiet_steps
+
+
+def advance_up_to(sim, n_max: int) -> int:
+    """Advance by 1 to ``n_max`` steps, the same steps as as many ``advance()`` calls; returns
+    how many. On one rank, steps in which Python has nothing to do (no rebuild, no insertion,
+    no check that fails) run in one compiled call (pdem.core.steps); then the particle count
+    is the same for all of them."""
+    if not sim._fused or sim.monitor.pending_tunnel is not None:
+        sim.advance()
+        return 1
+    n = steps_before_insertion(sim, n_max)
+    if n == 0:   # a batch is due on the next step: a rebuild, in Python
+        sim.advance()
+        return 1
+    t0 = time.perf_counter()
+    loc = sim.local
+    done, status, worst, contacts, wall_contacts, ratio, wratio = quiet_steps(
+        n, sim.dt, (0.5 * sim.skin) ** 2, sim.scene.stability.max_overlap_ratio,
+        sim.last_overlap_ratio, sim.n_owned, loc["position"], loc["velocity"],
+        sim.owned_only["force"], loc["mass"], sim._omega, sim._torque, sim._inertia,
+        sim.rotation, sim.pos_at_build, loc["radius"], loc["material"], sim.params,
+        sim.contact.normal_id, sim.contact.tangential_id, sim.contact.rolling_id,
+        sim.pair_lo, sim.pair_hi, sim.pair_hist, sim.pair_force, sim.pair_torque,
+        sim.pair_roll, sim.pair_touch, sim.pair_scratch, sim.wall_start,
+        sim.wall_index, sim.wall_geometry, sim.wall_hist_flat, sim.wall_force,
+        sim.adj_start, sim.adj_pair, sim.adj_mid, sim.gravity)
+    sim.timers["steps"] += time.perf_counter() - t0
+    if contacts >= 0:
+        sim.last_contacts, sim.last_wall_contacts = contacts, wall_contacts
+        sim.last_overlap_ratio = ratio
+    sim.step += done
+    sim.time = sim.step * sim.dt
+    sim.particle_steps += done * sim.n_owned
+    if status == FINISH_IN_PYTHON:
+        sim._finish_step(worst)
+        return done + 1
+    if status == KICK_IN_PYTHON:
+        sim._note_wall_tunnel(wratio)
+        sim._kick()
+        return done + 1
+    return done
+
+
+def steps_before_insertion(sim, n_max: int) -> int:
+    """Up to n_max: the steps from the next on that no inlet batch is due on (each step is
+    asked once: ``_no_batch_until`` remembers the last step known to be free)."""
+    if sim.inserter is None:
+        return n_max
+    first = max(sim.step, sim._no_batch_until, sim.inserter.no_batch_before() - 1) + 1
+    for s in range(first, sim.step + n_max + 1):
+        if sim.inserter.due(s, (s - 1) * sim.dt + sim.dt):
+            return s - 1 - sim.step
+        sim._no_batch_until = s
+    return n_max
