@@ -179,7 +179,9 @@ def wall_forces(n_owned, wall_start, wall_index, pos, vel, omega, radius, mass, 
     return wall_contacts, max_ratio
 
 
-@njit(cache=True, inline="always")
+# not inlined: it has two call sites, and Numba would compile its body (the block law call
+# and the inlined rolling torque) once for each; a call per block of BLOCK contacts costs nothing
+@njit(cache=True)
 def _evaluate_wall_block(b, m, staged, rows, wall_index, n_walls, omega, radius, mass, mat,
                          params, wall_geom, hertz, tangential, rolling, rolling_model, dt,
                          wall_hist, roll_col, wall_force):

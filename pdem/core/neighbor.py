@@ -112,8 +112,12 @@ def build_pair_list(pos, radius, gid, n_owned, skin):
                                 cap *= 2
                                 t_lo = np.empty(cap, np.uint32)
                                 t_hi = np.empty(cap, np.uint32)
-                                t_lo[:m] = out_lo[:m]
-                                t_hi[:m] = out_hi[:m]
+                                # element copies, not a slice assignment: that would compile
+                                # Numba's shape-mismatch error message (string formatting), most
+                                # of this kernel's compile time
+                                for k2 in range(m):
+                                    t_lo[k2] = out_lo[k2]
+                                    t_hi[k2] = out_hi[k2]
                                 out_lo = t_lo
                                 out_hi = t_hi
                             if gid[a] < gid[b]:
