@@ -51,7 +51,10 @@ class BuildPyWithKernels(build_py):
         if getattr(self, "editable_mode", False) or os.environ.get("PDEM_PRECOMPILE") == "0":
             return
         build_lib = Path(self.build_lib).resolve()
-        env = dict(os.environ, PYTHONPATH=str(build_lib))
+        # in front of, not instead of, the PYTHONPATH through which pip's isolated build
+        # environment provides numpy and numba
+        path = os.environ.get("PYTHONPATH")
+        env = dict(os.environ, PYTHONPATH=str(build_lib) + (os.pathsep + path if path else ""))
         env.pop("NUMBA_CACHE_DIR", None)      # the cache must land in the package's __pycache__
         done = subprocess.run([sys.executable, "-m", "pdem.engine.precompile"], env=env,
                               cwd=build_lib)

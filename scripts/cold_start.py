@@ -7,7 +7,7 @@ Copies the source tree DIR (default: this checkout; build outputs and caches lef
 temporary folder, creates a fresh virtual environment there (or uses --venv, which must not
 hold pdem yet), installs the copy the way README.md tells a new user (``pip install .``,
 non-editable; ``--extras test`` for ``.[test]``), and times ``python -m pdem COMMAND --out D``
-(wall clock, median of --repeats runs each), started outside the source tree (the installed
+(wall clock and CPU time, median of --repeats runs each), started outside the source tree (the installed
 package runs) or, with ``--in-checkout``, in the copied tree's root as README.md's quickstart
 does (``python -m`` then imports the tree's own package), in three states of the Numba kernel
 cache of the package that runs:
@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import shutil
 import statistics
 import subprocess
@@ -39,10 +40,22 @@ IGNORE = shutil.ignore_patterns(".git", "build", "dist", "*.egg-info", "__pycach
                                 ".hypothesis", ".numba_cache")
 
 
+def _cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
 def _run(cmd, **kw) -> float:
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, **kw)
     return time.perf_counter() - t0
+
+
+def _run_cpu(cmd, **kw) -> tuple[float, float]:
+    """(wall seconds, CPU seconds of the child: user + system)."""
+    c0 = _cpu()
+    t = _run(cmd, **kw)
+    return t, _cpu() - c0
 
 
 def _cache_files(pkg: Path) -> dict:
@@ -90,27 +103,30 @@ def main(argv=None) -> int:
             for p in installed:
                 shutil.copy2(snapshot / p.relative_to(pkg), p)
 
-    def first_command() -> tuple[float, int]:
+    def first_command() -> tuple[float, float, int]:
         out = work / "out"
         shutil.rmtree(out, ignore_errors=True)
         before = _cache_files(pkg)
-        t = _run([py, "-m", "pdem", *args.command.split(), "--out", str(out)], cwd=where, env=env,
-                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        t, c = _run_cpu([py, "-m", "pdem", *args.command.split(), "--out", str(out)], cwd=where,
+                        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         after = _cache_files(pkg)
         written = sum(1 for p, m in after.items() if p.suffix == ".nbc" and before.get(p) != m)
-        return t, written
+        return t, c, written
 
     rows = {"first run after install": [], "no kernel cache": [], "warm": []}
     compiled = {k: [] for k in rows}
+    cpu = {k: [] for k in rows}
     for _ in range(args.repeats):
         # interleaved, so that a change of machine load falls on every state alike
         for state, keep in (("first run after install", True), ("no kernel cache", False)):
             restore(keep)
-            t, n = first_command()
+            t, c, n = first_command()
             rows[state].append(t)
+            cpu[state].append(c)
             compiled[state].append(n)
-        t, n = first_command()
+        t, c, n = first_command()
         rows["warm"].append(t)
+        cpu["warm"].append(c)
         compiled["warm"].append(n)
     imports = [_run([py, "-c", "import pdem.engine.simulation"], cwd=where, env=env)
                for _ in range(args.repeats)]
@@ -119,13 +135,14 @@ def main(argv=None) -> int:
     print(f"\n`python -m pdem {args.command}` in {'the checkout' if args.in_checkout else 'a new folder'}"
           f" ({pkg}), fresh venv, {args.repeats} repeats (install: {t_install:.0f} s, "
           f"{len(installed)} kernel cache files there after it)")
-    print(f"| state | median [s] | min-max [s] | kernel cache files written |")
-    print(f"|---|---|---|---|")
+    print("| state | wall, median [s] | wall, min-max [s] | CPU, median [s] | "
+          "kernel cache files written |")
+    print("|---|---|---|---|---|")
     for state, ts in rows.items():
         print(f"| {state} | {statistics.median(ts):.1f} | {min(ts):.1f}-{max(ts):.1f} | "
-              f"{statistics.median(compiled[state]):.0f} |")
+              f"{statistics.median(cpu[state]):.1f} | {statistics.median(compiled[state]):.0f} |")
     print(f"| `import pdem.engine.simulation` | {statistics.median(imports):.2f} | "
-          f"{min(imports):.2f}-{max(imports):.2f} | |")
+          f"{min(imports):.2f}-{max(imports):.2f} | | |")
     shutil.rmtree(work, ignore_errors=True)
     return 0
 
