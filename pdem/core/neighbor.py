@@ -144,8 +144,11 @@ def build_pair_list(pos, radius, gid, n_owned, skin):
                                     cap *= 2
                                     t_lo = np.empty(cap, np.uint32)
                                     t_hi = np.empty(cap, np.uint32)
-                                    t_lo[:m] = out_lo[:m]
-                                    t_hi[:m] = out_hi[:m]
+                                    # element copies: a slice assignment compiles Numba's
+                                    # shape-mismatch message formatting (seconds of compile)
+                                    for k2 in range(m):
+                                        t_lo[k2] = out_lo[k2]
+                                        t_hi[k2] = out_hi[k2]
                                     out_lo = t_lo
                                     out_hi = t_hi
                                 a = order[ka]
