@@ -33,8 +33,10 @@ from bench.beds import CACHE
 from bench.workers import launch_worker
 
 SCENE_DIR = CACHE / "scene"
+# "steps": the quiet steps that one rank runs in one compiled call (pdem.engine.stepping), whose
+# integrate/pairs/walls/accumulate are not split (Simulation(fused_steps=False) splits them)
 PDEM_TIMERS = ("integrate", "rebuild", "insertion", "ghosts", "pairs", "walls", "accumulate",
-               "diagnostics", "output")
+               "steps", "diagnostics", "output")
 STEP_TIMERS = tuple(k for k in PDEM_TIMERS if k != "insertion")   # "insertion" is in "rebuild"
 
 
