@@ -111,10 +111,11 @@ def speed_table(rows: list[dict], dt: float) -> str:
 
 def breakdown_table(rows: list[dict]) -> str:
     cols = ("integrate", "rebuild", "insertion", "ghosts", "pairs", "walls", "accumulate",
-            "diagnostics", "output", "python")
+            "steps", "diagnostics", "output", "python")
+    names = {"python": "Python between kernels", "steps": "compiled steps"}
     head = ("| ranks | phase | pdem wall [s] | steps/s | particle-steps/s | particles at end | "
             "rebuilds / 1000 steps (pdem / LIGGGHTS) | "
-            + " | ".join("Python between kernels" if c == "python" else c for c in cols) + " |")
+            + " | ".join(names.get(c, c) for c in cols) + " |")
     out = [head, "|---:|---|---:|---:|---:|---:|---|" + "---:|" * len(cols)]
     for r in rows:
         lg = r["liggghts_builds_per_1000"]
