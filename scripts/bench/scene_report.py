@@ -110,8 +110,7 @@ def speed_table(rows: list[dict], dt: float) -> str:
 
 
 def breakdown_table(rows: list[dict]) -> str:
-    cols = ("integrate", "rebuild", "insertion", "ghosts", "pairs", "walls", "accumulate",
-            "steps", "diagnostics", "output", "python")
+    cols = PDEM_TIMERS + ("python",)   # every timer the pdem worker reads, then the rest
     names = {"python": "Python between kernels", "steps": "compiled steps"}
     head = ("| ranks | phase | pdem wall [s] | steps/s | particle-steps/s | particles at end | "
             "rebuilds / 1000 steps (pdem / LIGGGHTS) | "
