@@ -46,7 +46,7 @@ def _build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="run a scene (default: the embedded sandpile)",
                        epilog=EXIT_STATUS_HELP)
-    r.add_argument("scene", nargs="?", default="sandpile",
+    r.add_argument("scene", nargs="?", default=None,
                    help="scene file (TOML) or embedded scene name (see `scenes`); default sandpile")
     r.add_argument("--out", type=Path, default=None,
                    help="output folder (default pdem-out/<scene>)")
@@ -65,6 +65,11 @@ def _build_parser() -> argparse.ArgumentParser:
                         "bit, on any number of ranks: --steps N / --duration T more, or without "
                         "either to the scene's duration; output is appended in the checkpoint's "
                         "folder unless --out is given")
+    r.add_argument("--scene", type=str, default=None, dest="stage_scene", metavar="SCENE",
+                   help="with --restart: start a stage, a new run of SCENE (a changed scene: a "
+                        "wall removed, a friction changed, an inlet added) from the checkpoint's "
+                        "particles, velocities and contact springs, with its own clock from t = 0 "
+                        "(README: Stages)")
     r.add_argument("--force", action="store_true",
                    help="run even if dt exceeds [stability] max_dt_ratio x t_Rayleigh or the "
                         "start-up impact check finds the restitution of some contact pair off "

@@ -32,14 +32,31 @@ def main(args, out, comm) -> int:
         positive("duration", args.duration)
         if args.steps is not None and args.steps < 0:
             raise UsageError(f"--steps = {args.steps}: must be >= 0")
-        return load_scene(args.scene, overrides=args.set)
+        if stage is not None:
+            if args.restart is None:
+                raise UsageError(f"--scene {stage}: starts a stage from a checkpoint; give the "
+                                 "checkpoint with --restart CHECKPOINT (a plain run names its "
+                                 "scene without --scene)")
+            if args.scene is not None:
+                raise UsageError(f"two scenes given ({args.scene} and --scene {stage}): a stage "
+                                 "runs the --scene one from the checkpoint; leave the other out")
+        return load_scene(stage or args.scene or "sandpile", overrides=args.set,
+                          stage=stage is not None)
 
+    stage = getattr(args, "stage_scene", None)
     scene = agree(comm, read_input)  # every rank reads the scene file for itself
     root = comm.rank == 0
     say = out if root else (lambda *a, **k: None)
     t0 = time.perf_counter()
     ck = None
-    if args.restart is not None:
+    stage_notes = []
+    if stage is not None:
+        from pdem.engine.stages import StageError, load_stage_collective
+        try:
+            stage_restart, stage_notes, ck = load_stage_collective(args.restart, scene, comm)
+        except (CheckpointError, StageError) as exc:
+            raise UsageError(f"cannot start a stage from {args.restart}: {exc}") from None
+    elif args.restart is not None:
         try:
             ck = load_checkpoint_collective(args.restart, scene, comm)
         except CheckpointError as exc:
@@ -52,8 +69,9 @@ def main(args, out, comm) -> int:
     # ceiling and every contact pair's impact); a refusal is a SceneError (exit 2)
     from pdem.engine.startcheck import format_rows
     sim = Simulation(scene, comm, dt=args.dt, log=say,
-                     restart=ck.state if ck is not None else None, force=args.force)
-    if ck is not None:
+                     restart=(stage_restart if stage is not None
+                              else ck.state if ck is not None else None), force=args.force)
+    if ck is not None and stage is None:
         try:
             restore_insertion(sim, ck.state)
         except CheckpointError as exc:
@@ -66,16 +84,21 @@ def main(args, out, comm) -> int:
         n_steps = args.steps
     elif args.duration is not None:
         n_steps = int(round(args.duration / ts.dt))
-    elif ck is not None:  # to the scene's end
+    elif ck is not None and stage is None:  # to the scene's end
         n_steps = max(0, int(round(scene.simulation.duration / ts.dt)) - sim.step)
     else:
         n_steps = int(round(scene.simulation.duration / ts.dt))
     if args.out is not None:
         out_dir = args.out
-    elif ck is not None:
+    elif ck is not None and stage is None:
         out_dir = Path(args.restart).parent
     else:
         out_dir = Path("pdem-out") / scene.name
+
+    if stage is not None and Path(out_dir).resolve() == Path(args.restart).resolve().parent:
+        raise UsageError(f"--scene {stage}: the stage would write into {out_dir}, the folder of "
+                         f"the checkpoint it starts from, over the run that wrote it; give the "
+                         "stage its own folder with --out DIR")
 
     def make_out_dir():  # rank 0 writes every output file
         if not root:
@@ -92,7 +115,9 @@ def main(args, out, comm) -> int:
     say(f"pdem {__version__}: scene {scene.name} ({scene.source}) on {comm.size} rank(s)")
     if scene.overrides:
         say("  changed by --set " + ", --set ".join(scene.overrides))
-    if ck is not None:
+    for line in stage_notes:
+        say(f"  {line}")
+    if ck is not None and stage is None:
         say(f"  restart from {args.restart}: step {sim.step}, t = {sim.time:.6g} s (written by "
             f"pdem {ck.pdem_version} on {ck.ranks} rank(s))")
         if ck.pdem_version != __version__:
@@ -115,7 +140,7 @@ def main(args, out, comm) -> int:
     say(f"  {n_steps} steps to t = {(sim.step + n_steps) * ts.dt:.4g} s; output in {out_dir}; "
         f"setup {setup:.2f} s")
     summary = run_simulation(sim, n_steps, out_dir, log=say, write_frames=not args.no_frames,
-                             restarted=ck is not None)
+                             restarted=ck is not None and stage is None)
     say(f"done: {summary.steps} steps in {summary.wall_seconds:.2f} s "
         f"({summary.particle_steps_per_second:,.0f} particle-steps/s), {summary.particles} particles")
     if sim.inserter is not None:  # pour insertion: requested vs inserted
@@ -146,7 +171,7 @@ def main(args, out, comm) -> int:
     if summary.interrupted:
         name = signal.Signals(summary.interrupted).name
         say(f"interrupted by {name} at step {sim.step} (t = {sim.time:.6g} s); checkpoint "
-            f"written to {summary.checkpoint}; continue with: python -m pdem run {args.scene} "
+            f"written to {summary.checkpoint}; continue with: python -m pdem run {stage or args.scene or 'sandpile'} "
             + "".join(f"--set '{item}' " for item in scene.overrides)
             + f"--restart {summary.checkpoint}")
         return 128 + summary.interrupted

@@ -100,7 +100,7 @@ class Simulation:
         else:
             initial = restart_arrays(restart)
             self.next_id = int(restart["n_total_initial"])   # the checkpoint's name for it
-            if dt is None:
+            if dt is None and restart.get("dt") is not None:  # None: a stage's own step
                 dt = float(restart["dt"])
         self.timestep = model.time_step(initial, dt)
         self.dt = self.timestep.dt
@@ -112,7 +112,7 @@ class Simulation:
             self.impact_rows = check_time_step(model, self.timestep, simulation_class=type(self),
                                                force=force, log=self.log)
         self.skin, self.ghost_width = model.neighbour_widths(initial["radius"])
-        if restart is not None:
+        if restart is not None and restart.get("skin") is not None:
             # the run's own skin and ghost width: the spheres that set them may have left the
             # domain since, and the skin decides the rebuild (and so the removal) schedule
             self.skin = float(restart["skin"])

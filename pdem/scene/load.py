@@ -63,11 +63,12 @@ def read_scene_source(source) -> tuple:
                      "embedded scenes: " + ", ".join(names))
 
 
-def load_scene(source: str, overrides=()) -> Scene:
+def load_scene(source: str, overrides=(), stage: bool = False) -> Scene:
     """Load and validate a scene from a TOML file path or an embedded scene name, with the
-    ``"KEY=VALUE"`` ``overrides`` (``--set``) applied before validation."""
+    ``"KEY=VALUE"`` ``overrides`` (``--set``) applied before validation; ``stage``: see
+    :func:`pdem.scene.parse.parse_scene`."""
     text, label, name = read_scene_source(source)
-    return parse_scene(text, source=label, name=name, overrides=overrides)
+    return parse_scene(text, source=label, name=name, overrides=overrides, stage=stage)
 
 
 def source_text(scene: Scene) -> str:

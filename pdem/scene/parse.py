@@ -28,8 +28,11 @@ def _description(text: str) -> str:
 
 
 def parse_scene(text: str, source: str = "<string>", name: str = "scene",
-                overrides=()) -> Scene:
+                overrides=(), stage: bool = False) -> Scene:
     """Parse and validate scene TOML ``text``; ``source`` is what error messages name.
+
+    ``stage``: the scene starts from a checkpoint's particles (pdem.engine.stages), so it may
+    have neither ``[[particles]]`` nor ``[[inlets]]``.
 
     ``overrides``: ``"KEY=VALUE"`` strings applied to the document before it is validated
     (:func:`pdem.scene.overrides.apply_overrides`); an error in the changed scene says so."""
@@ -39,16 +42,17 @@ def parse_scene(text: str, source: str = "<string>", name: str = "scene",
         raise SceneError(f"{source}: invalid TOML: {err}") from None
     overrides = tuple(overrides)
     if not overrides:
-        return _parse_doc(doc, text, source, name, ())
+        return _parse_doc(doc, text, source, name, (), stage)
     doc = apply_overrides(doc, overrides, source)
     try:
-        return _parse_doc(doc, text, source, name, overrides)
+        return _parse_doc(doc, text, source, name, overrides, stage)
     except SceneError as err:
         raise SceneError(f"{err} (in the scene as changed by --set "
                          + ", --set ".join(overrides) + ")") from None
 
 
-def _parse_doc(doc: dict, text: str, source: str, name: str, overrides: tuple) -> Scene:
+def _parse_doc(doc: dict, text: str, source: str, name: str, overrides: tuple,
+               stage: bool = False) -> Scene:
     r = _Reader(source)
     r.check_keys(doc, "", _TOP_KEYS)
     simulation = _parse_simulation(r, doc)
@@ -59,7 +63,7 @@ def _parse_doc(doc: dict, text: str, source: str, name: str, overrides: tuple) -
     interactions = _parse_interactions(r, doc, names)
     walls = _parse_walls(r, doc, names)
     inlets = _parse_inlets(r, doc, names, domain)
-    particles = _parse_particles(r, doc, names, domain, required=not inlets)
+    particles = _parse_particles(r, doc, names, domain, required=not inlets and not stage)
     _check_pairs(r, interactions, walls, particles, inlets)
     output = _parse_output(r, doc)
     neighbor, decomposition, stability = _parse_optional_sections(r, doc)
