@@ -433,3 +433,23 @@ def test_first_landing_time_matches_the_first_floor_contact():
     assert sim.last_wall_contacts > 0
     # contact is seen at the first step end past touching (and the half-kick offset of v1)
     assert t1 - sim.dt <= sim.time <= t1 + 2 * sim.dt
+
+
+def test_set_changes_every_member_and_is_in_the_command(tmp_path):
+    """--set applies to each member's scene before its case's stiffness and step; the report's
+    command carries it, so the study can be rerun as it was."""
+    scene = soft_pile(tmp_path)
+    out = pdem("study", "paper", "--scene", scene, "--cases", "initial=2.5e-5", "--seeds", "2",
+               "--duration", "0.01", "--set", "interactions.0.friction=0.45", "--out", "o",
+               cwd=tmp_path)
+    assert out.returncode == 0, out.stdout + out.stderr
+    for k in range(2):
+        member = load_scene(str(tmp_path / "o" / "runs" / "initial" / f"seed{k}" / "scene.toml"))
+        assert member.interactions[0].friction == 0.45
+    plain = load_scene(str(scene))
+    assert plain.interactions[0].friction != 0.45
+    assert "--set 'interactions.0.friction=0.45'" in (tmp_path / "o" / "report.md").read_text()
+    bad = pdem("study", "paper", "--scene", scene, "--set", "interactions.0.friction=-1",
+               "--out", "b", cwd=tmp_path)
+    assert bad.returncode == 2 and "friction" in bad.stderr and "Traceback" not in bad.stderr
+    assert not (tmp_path / "b").exists()

@@ -175,6 +175,10 @@ def add_arguments(parser) -> None:
                              "(pdem run --force)")
     parser.add_argument("--no-run", action="store_true",
                         help="run nothing: report on the members that have finished")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="set",
+                        help="change the scene before the cases apply their stiffness and step "
+                             "(repeatable, validated as the file is), e.g. --set "
+                             "interactions.0.friction=0.3; every member keeps the items")
     parser.add_argument("--rest-ke", type=float, default=REST_KINETIC_ENERGY,
                         help="at rest once the largest particle kinetic energy stays below this "
                              f"[J] (default {REST_KINETIC_ENERGY:g})")
@@ -230,11 +234,11 @@ def main(args, out, comm_factory) -> int:
                          + ", ".join(c.key for c in cases))
     if args.ranks > 1 and mpiexec_path() is None:
         raise UsageError(f"--ranks {args.ranks}: no mpiexec next to {sys.executable} or on PATH")
-    scene = load_scene(args.scene)
+    scene = load_scene(args.scene, overrides=args.set)
     out_dir = args.out if args.out is not None else Path("pdem-out") / "study-paper"
     record = run_study(args.scene, cases, out_dir, seeds=args.seeds, duration=args.duration,
                        ranks=args.ranks, adopt=adopt, force=args.force, run=not args.no_run,
-                       rest_threshold=args.rest_ke, log=out, scene=scene,
+                       rest_threshold=args.rest_ke, log=out, scene=scene, overrides=args.set,
                        command=command_line(args, cases, adopt, out_dir))
     return EXIT_OK if record["ok"] else EXIT_ERROR
 
@@ -254,6 +258,7 @@ def command_line(args, cases, adopt, out_dir) -> str:
     if args.cases:
         parts.append(f"--cases {given}")
     parts += [f"--adopt {k}={v}" for k, v in adopt.items()]
+    parts += [f"--set '{item}'" for item in getattr(args, "set", [])]
     parts += (["--force"] if args.force else []) + (["--no-run"] if args.no_run else [])
     if args.rest_ke != REST_KINETIC_ENERGY:
         parts.append(f"--rest-ke {args.rest_ke:g}")
@@ -315,10 +320,11 @@ def _progress(folder: Path, end: float) -> str:
     return f"at t = {float(d['time'][-1]):.4g} s of {end:g} s" if len(d.get("time", ())) else ""
 
 
-def _member(plan, k, base: Path, *, source, duration, end, ranks, force, run, rest, log) -> dict:
+def _member(plan, k, base: Path, *, source, duration, end, ranks, force, run, rest, log,
+            overrides=()) -> dict:
     """The state of member ``k`` of a case (running, continuing or reading it)."""
     folder = base / f"seed{k}"
-    doc = member_doc(source, plan["reduction"], plan["dt"], k, duration)
+    doc = member_doc(source, plan["reduction"], plan["dt"], k, duration, overrides)
     entry = {"seed": k, "folder": str(folder), "state": "", "note": "", "numbers": None}
     try:
         if run:
@@ -349,7 +355,7 @@ def _member(plan, k, base: Path, *, source, duration, end, ranks, force, run, re
     return entry
 
 
-def _preflight(plans, bases, source, duration, seeds) -> None:
+def _preflight(plans, bases, source, duration, seeds, overrides=()) -> None:
     """Every existing member folder must hold its member's scene (else exit 2 before anything runs)."""
     for p in plans:
         if p["key"] not in bases:
@@ -357,7 +363,7 @@ def _preflight(plans, bases, source, duration, seeds) -> None:
         for k in range(seeds):
             folder = bases[p["key"]] / f"seed{k}"
             if (folder / "scene.toml").is_file():
-                doc = member_doc(source, p["reduction"], p["dt"], k, duration)
+                doc = member_doc(source, p["reduction"], p["dt"], k, duration, overrides)
                 try:
                     check_folder(folder, member_scene(doc, folder))
                 except MemberError as exc:
@@ -394,19 +400,20 @@ def compare(plan: dict, ref: Optional[dict], compartments) -> dict:
 
 def run_study(source: str, cases, out_dir: Path, *, seeds: int = 1, duration=None, ranks=1,
               adopt=None, force=False, run=True, rest_threshold=REST_KINETIC_ENERGY, log=print,
-              scene=None, command: str = "") -> dict:
+              scene=None, command: str = "", overrides=()) -> dict:
     """Plan the cases, run (or read) their members in rounds of seeds, and write the report
-    folder after every round; returns the study record (also ``study.json``)."""
+    folder after every round; returns the study record (also ``study.json``). ``overrides``:
+    ``--set`` items applied to every member's scene before its case's stiffness and step."""
     from pdem.scene import load_scene
 
-    scene = scene if scene is not None else load_scene(source)
+    scene = scene if scene is not None else load_scene(source, overrides=overrides)
     out_dir = Path(out_dir)
     adopt = dict(adopt or {})
     plans = plan_cases(scene, cases, log)
     end = duration if duration is not None else scene.simulation.duration
     bases = {p["key"]: Path(adopt.get(p["key"], out_dir / "runs" / p["key"])) for p in plans
              if p["dt"] is not None and (force or not p["refusal"])}
-    _preflight(plans, bases, source, duration, seeds)
+    _preflight(plans, bases, source, duration, seeds, overrides)
     out_dir.mkdir(parents=True, exist_ok=True)
     for p in plans:
         p["members"] = []
@@ -420,7 +427,8 @@ def run_study(source: str, cases, out_dir: Path, *, seeds: int = 1, duration=Non
                 continue
             log(f"study: {p['key']} seed {k} ...")
             m = _member(p, k, bases[p["key"]], source=source, duration=duration, end=end,
-                        ranks=ranks, force=force, run=run, rest=rest_threshold, log=log)
+                        ranks=ranks, force=force, run=run, rest=rest_threshold, log=log,
+                        overrides=overrides)
             log(f"  seed {k}: {m['note'] or m['state']}"
                 + (" (done before)" if m.get("resumed") == "done" else ""))
             p["members"].append(m)
