@@ -1,8 +1,9 @@
 """``python -m pdem run``: read the scene, make the output folder, run the simulation, report.
 
 Every rank runs this; only rank 0 prints and writes files. After the run, rank 0 draws
-``kinetic_energy.png`` and, for a pile under gravity, measures the angle of repose of the last
-frame (``pile.json``).
+``kinetic_energy.png``, for a pile under gravity measures the angle of repose of the last
+frame (``pile.json``), and for a scene with radius distributions reports the radii created
+against the requested ones (``sizes.json``, :mod:`pdem.engine.sizes`).
 """
 from __future__ import annotations
 
@@ -121,6 +122,7 @@ def main(args, out, comm) -> int:
     if sim.inserter is not None:  # pour insertion: requested vs inserted
         for line in sim.inserter.summary().splitlines():
             say(f"  {line}")
+    sizes = report_sizes(scene, sim, out_dir if root else None, say)
     if summary.removed:
         ids = summary.removed_ids
         shown = ", ".join(str(i) for i in ids[:20]) + (" ..." if len(ids) > 20 else "")
@@ -139,7 +141,8 @@ def main(args, out, comm) -> int:
         frames = {"xdmf": "particles.xmf", "vtu": "particles.pvd"}
         shown = ", ".join(str(out_dir / frames[f]) for f in scene.output.formats)
         say(f"  wrote {out_dir / 'diagnostics.csv'}"
-            + ("" if args.no_frames else f", {shown} (open in ParaView)"))
+            + ("" if args.no_frames else f", {shown} (open in ParaView)")
+            + (f", {sizes}" if sizes else ""))
         if summary.checkpoint is not None:
             say(f"  checkpoint {summary.checkpoint} (continue with --restart "
                 f"{summary.checkpoint})")
@@ -151,6 +154,24 @@ def main(args, out, comm) -> int:
             + f"--restart {summary.checkpoint}")
         return 128 + summary.interrupted
     return EXIT_OK
+
+
+def report_sizes(scene, sim, out_dir, say):
+    """The radius distributions the blocks and inlets created against the requested ones
+    (:mod:`pdem.engine.sizes`), in the run summary and in sizes.json (written when ``out_dir``
+    is given: rank 0). Returns the file written, or None (no radius distribution)."""
+    from pdem.engine.sizes import (format_size_report, has_distributions, size_report,
+                                   write_size_report)
+    if not has_distributions(scene):
+        return None
+    inserted = [s.inserted for s in sim.inserter.inlets] if sim.inserter is not None else []
+    rows = size_report(scene, inserted)
+    for line in format_size_report(rows):
+        say(f"  {line}")
+    if out_dir is None:
+        return None
+    write_size_report(rows, out_dir / "sizes.json")
+    return out_dir / "sizes.json"
 
 
 def report_pile(scene, out_dir: Path, say) -> None:

@@ -5,7 +5,9 @@ Three limits, as STAR-CCM+ and LIGGGHTS check them:
 - Rayleigh: t_R = pi R / V_R with V_R = (0.87 + 1.12 nu)/(1 + nu) sqrt(G / rho) (paper Eq. 10-11;
   the Rayleigh-wave speed approximation of Graff 1975 / Viktorov 1967). Taken over every particle
   material and radius present (initial particles and those ``[[inlets]]`` will insert); the
-  smallest wins.
+  smallest wins, so in a size distribution the smallest radius it allows sets it (t_R is
+  proportional to R; Li, Xu & Thornton 2005, Powder Technol. 160:219-228, take the critical
+  step of a polydisperse assembly from its smallest particle in the same way).
 - Hertz impact duration of an elastic head-on impact at the scene's maximum impact speed v:
   t_H = 2.87 (M*^2 / (R* E*^2 v))^(1/5) (Johnson 1985, Eq. 11.24, as used by LIGGGHTS
   ``fix check/timestep/gran``), over every particle-particle and particle-wall pair that can occur.
@@ -79,10 +81,14 @@ class TimeStepReport:
 def particle_kinds(scene, particles, extra_kinds=None) -> list[tuple[int, float]]:
     """Distinct (material index, radius) present among the particles, plus those that inlets
     will insert (``scene.inlets``) and ``extra_kinds`` (an iterable of (material index or
-    name, radius)), sorted."""
+    name, radius)), sorted. A block or inlet with a radius distribution adds the smallest and
+    the largest radius it can create (``radius_range``), so that the limits follow the
+    distribution's bounds, not the radii one sample happened to draw."""
     import numpy as np
     index = {m.name: k for k, m in enumerate(scene.materials)}
-    extra = [(index[m.material], float(m.radius)) for m in scene.inlets]
+    extra = [(index[m.material], float(r)) for m in scene.inlets for r in m.radius_range]
+    extra += [(index[b.material], float(r)) for b in scene.particles
+              if getattr(b, "radius_distribution", None) is not None for r in b.radius_range]
     extra += [(index[m] if isinstance(m, str) else int(m), float(r))
               for m, r in (extra_kinds or ())]
     mats = np.asarray(particles["material"]).astype(float) if len(particles["radius"]) else np.zeros(0)

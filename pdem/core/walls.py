@@ -279,3 +279,45 @@ def rectangle_crossing(pos, vel, n_owned, dt, geom):
             if 0.0 <= u <= geom[w, G_LENGTH1] and 0.0 <= v <= geom[w, G_LENGTH2]:
                 return i, w
     return -1, -1
+
+
+def lowest_centre_levels(walls: "WallSet", up, domain_lo, domain_hi, radii) -> np.ndarray:
+    """:func:`lowest_centre_level` for every radius of ``radii`` (n,) [m] at once, shape (n,).
+
+    The same vertex enumeration, done once for all radii: the constraint right-hand sides are
+    b0 + R c (c = 1 on the plane rows, 0 on the box rows), so the vertex of a regular triple
+    is x(R) = M^-1 b0 + R M^-1 c, affine in R; each vertex is tested and evaluated for all
+    radii in one array operation. Equal to the one-radius function up to rounding."""
+    lo = np.asarray(domain_lo, float)
+    hi = np.asarray(domain_hi, float)
+    up = np.asarray(up, float)
+    radii = np.asarray(radii, float)
+    A = [np.eye(3)[a] for a in range(3)] + [-np.eye(3)[a] for a in range(3)]
+    b0 = [lo[a] for a in range(3)] + [-hi[a] for a in range(3)]
+    c = [0.0] * 6
+    for w in range(walls.count):
+        if walls.kind[w] == WALL_PLANE:
+            A.append(walls.normal[w])
+            b0.append(float(walls.normal[w] @ walls.point[w]))
+            c.append(1.0)
+    A, b0, c = np.array(A), np.array(b0), np.array(c)
+    b = b0[None, :] + radii[:, None] * c[None, :]           # (n, k)
+    scale = max(float(np.max(np.abs(np.concatenate([lo, hi])))), 1e-300)
+    tol = 1e-9 * scale
+    best = np.full(len(radii), math.inf)
+    k = len(b0)
+    for i in range(k):
+        for j in range(i + 1, k):
+            for m in range(j + 1, k):
+                rows = [i, j, m]
+                M = A[rows]
+                if abs(np.linalg.det(M)) < 1e-12:
+                    continue
+                x0 = np.linalg.solve(M, b0[rows])
+                x1 = np.linalg.solve(M, c[rows])
+                x = x0[None, :] + radii[:, None] * x1[None, :]  # (n, 3)
+                ok = np.all(x @ A.T >= b - tol, axis=1)
+                best = np.where(ok, np.minimum(best, x @ up), best)
+    corner = float(min(up @ np.array([(lo, hi)[(q >> a) & 1][a] for a in range(3)])
+                       for q in range(8)))
+    return np.where(np.isfinite(best), best, corner)

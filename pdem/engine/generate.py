@@ -32,6 +32,16 @@ Generated blocks
     ``count`` cells are filled with one sphere at the cell centre, x fastest, then y, then z.
     A block whose count exceeds the number of cells is refused (the message says how many fit).
 
+Radius distributions
+    A generated block with ``radius = { distribution = ... }`` gets the first ``count`` radii
+    of its distribution's stream (:func:`block_radii`, :mod:`pdem.core.sizes`: seeded by the
+    block's seed, apart from the positions' stream, the same on every rank). ``"random"``
+    places them largest first, each candidate drawn in the region shrunk by its own radius
+    (three doubles per candidate, as above, mapped to that box) and tested against the spheres
+    placed so far with their own radii; the packing fraction counts the spheres actually drawn.
+    ``"lattice"`` cells are sized by the largest radius the distribution allows, so that no
+    two spheres can overlap whatever radii they draw.
+
 File blocks
 -----------
 ``[[particles]] file = ...`` blocks are read by :func:`pdem.engine.packings.load_file_blocks`
@@ -54,6 +64,7 @@ import numpy as np
 from numba import njit
 
 from pdem.scene import ParticleBlock, Scene, SceneError
+from pdem.core.sizes import sample_radii
 from pdem.core.walls import describe_wall, vector_text as _vec_text
 from pdem.engine.packings import load_file_blocks
 
@@ -179,6 +190,47 @@ def _rsa_consume(cand, n_placed, end, r, pos, rad, head, nxt, origin, inv_cell, 
     return n_placed, fails, 0
 
 
+@njit(cache=True)
+def _rsa_consume_sized(unit, n_placed, end, region_lo, region_hi, pos, rad, head, nxt, origin,
+                       inv_cell, mask, fails, max_tries):
+    """Random sequential addition of spheres of their own radii ``rad[n_placed:end]`` [m] over
+    the unit-cube candidates ``unit`` (M, 3), in order: the sphere of row n_placed tries the
+    centre region_lo + r + u (region_hi - region_lo - 2 r) per axis (the region shrunk by its
+    own radius r). Returns (n_placed, fails, status) as :func:`_rsa_consume`."""
+    for k in range(unit.shape[0]):
+        if n_placed >= end:
+            return n_placed, fails, 1
+        r = rad[n_placed]
+        x = region_lo[0] + r + unit[k, 0] * (region_hi[0] - region_lo[0] - 2.0 * r)
+        y = region_lo[1] + r + unit[k, 1] * (region_hi[1] - region_lo[1] - 2.0 * r)
+        z = region_lo[2] + r + unit[k, 2] * (region_hi[2] - region_lo[2] - 2.0 * r)
+        if _overlapping(x, y, z, r, pos, rad, head, nxt, origin, inv_cell, mask, True) >= 0:
+            fails += 1
+            if fails >= max_tries:
+                return n_placed, fails, 2
+            continue
+        pos[n_placed, 0] = x
+        pos[n_placed, 1] = y
+        pos[n_placed, 2] = z
+        _grid_insert(n_placed, pos, head, nxt, origin, inv_cell, mask)
+        n_placed += 1
+        fails = 0
+    if n_placed >= end:
+        return n_placed, fails, 1
+    return n_placed, fails, 0
+
+
+def block_radii(block: ParticleBlock) -> np.ndarray:
+    """The radii [m] of a generated block's particles in row order: its one radius, or its
+    distribution's first ``count`` radii (pdem.core.sizes.sample_radii, stream of the block's
+    seed), largest first for ``arrangement = "random"`` (random sequential addition places
+    the large spheres while there is room for them) and as drawn for a lattice."""
+    if block.radius_distribution is None:
+        return np.full(block.count, float(block.radius))
+    radii = sample_radii(block.radius_distribution, block.seed, 0, block.count)
+    return -np.sort(-radii) if block.arrangement == "random" else radii
+
+
 # --------------------------------------------------------------------------------------------
 # Python driver
 # --------------------------------------------------------------------------------------------
@@ -192,20 +244,23 @@ def _fmt_vec(v) -> str:
 
 
 def lattice_shape(block: ParticleBlock) -> tuple:
-    """(nx, ny, nz) lattice cells that fit in a lattice block's region."""
-    spacing = LATTICE_SPACING * 2.0 * block.radius
+    """(nx, ny, nz) lattice cells that fit in a lattice block's region (cells of the largest
+    radius the block can have)."""
+    spacing = LATTICE_SPACING * 2.0 * block.radius_range[1]
     return tuple(int(math.floor((hi - lo) / spacing + 1e-9))
                  for lo, hi in zip(block.region_lo, block.region_hi))
 
 
 def _lattice_positions(scene: Scene, b: int, block: ParticleBlock) -> np.ndarray:
-    spacing = LATTICE_SPACING * 2.0 * block.radius
+    spacing = LATTICE_SPACING * 2.0 * block.radius_range[1]
     nx, ny, nz = lattice_shape(block)
     capacity = nx * ny * nz
     if block.count > capacity:
+        what = (f"radius {block.radius:g}" if block.radius_distribution is None
+                else f"the largest radius {block.radius_range[1]:g}")
         raise SceneError(
             f"{scene.source}: particles[{b}].count = {block.count}: the region holds only "
-            f"{capacity} spheres ({nx} x {ny} x {nz}) of radius {block.radius:g} on a simple "
+            f"{capacity} spheres ({nx} x {ny} x {nz}) of {what} on a simple "
             f"cubic lattice of spacing {spacing:g} m ({LATTICE_SPACING:g} diameters); use a "
             f"larger region, fewer particles or a smaller radius")
     k = np.arange(block.count, dtype=np.int64)
@@ -215,16 +270,23 @@ def _lattice_positions(scene: Scene, b: int, block: ParticleBlock) -> np.ndarray
 
 def _place_random(scene: Scene, b: int, block: ParticleBlock, start: int, pos, rad, grid):
     head, nxt, origin, inv_cell, mask = grid
+    sized = block.radius_distribution is not None
     r = block.radius
     lo = np.asarray(block.region_lo, dtype=np.float64) + r
     hi = np.asarray(block.region_hi, dtype=np.float64) - r
     region_volume = float(np.prod(np.subtract(block.region_hi, block.region_lo)))
-    fraction = block.count * (4.0 / 3.0) * math.pi * r ** 3 / region_volume
+    if sized:
+        radii = rad[start:start + block.count]
+        fraction = float(np.sum((4.0 / 3.0) * math.pi * radii ** 3)) / region_volume
+        what = f"radius {float(radii.min()):g} to {float(radii.max()):g}"
+    else:
+        fraction = block.count * (4.0 / 3.0) * math.pi * r ** 3 / region_volume
+        what = f"radius {r:g}"
 
     def refuse(reason: str) -> SceneError:
         return SceneError(
             f"{scene.source}: particles[{b}]: cannot place {block.count} random spheres of "
-            f"radius {r:g} in region lo = {_fmt_vec(block.region_lo)}, hi = "
+            f"{what} in region lo = {_fmt_vec(block.region_lo)}, hi = "
             f"{_fmt_vec(block.region_hi)}: {reason}; the block asks for a packing fraction of "
             f"{fraction:.3f} (random sequential addition jams near 0.38 in bulk, lower in small "
             f"regions, and slows down well before); use a larger region, fewer particles or "
@@ -236,10 +298,17 @@ def _place_random(scene: Scene, b: int, block: ParticleBlock, start: int, pos, r
     end = start + block.count
     n_placed, fails = start, 0
     span = hi - lo
+    region_lo = np.asarray(block.region_lo, dtype=np.float64)
+    region_hi = np.asarray(block.region_hi, dtype=np.float64)
     while True:
-        cand = lo + rng.random((_CHUNK, 3)) * span
-        n_placed, fails, status = _rsa_consume(cand, n_placed, end, r, pos, rad, head, nxt,
-                                               origin, inv_cell, mask, fails, MAX_TRIES)
+        if sized:
+            n_placed, fails, status = _rsa_consume_sized(
+                rng.random((_CHUNK, 3)), n_placed, end, region_lo, region_hi, pos, rad, head,
+                nxt, origin, inv_cell, mask, fails, MAX_TRIES)
+        else:
+            cand = lo + rng.random((_CHUNK, 3)) * span
+            n_placed, fails, status = _rsa_consume(cand, n_placed, end, r, pos, rad, head, nxt,
+                                                   origin, inv_cell, mask, fails, MAX_TRIES)
         if status == 1:
             return
         if status == 2:
@@ -307,7 +376,7 @@ def build_particles(scene: Scene) -> dict:
 
     # Hashed grid of cell size = the largest diameter: any overlap partner lies in the 27 cells
     # around a centre.
-    rmax = max((float(files[b]["radius"].max()) if b in files else blk.radius
+    rmax = max((float(files[b]["radius"].max()) if b in files else blk.radius_range[1]
                 for b, blk in enumerate(scene.particles)), default=1.0)
     inv_cell = 1.0 / (2.0 * rmax)
     table = 16
@@ -323,7 +392,8 @@ def build_particles(scene: Scene) -> dict:
     for b, (block, size) in enumerate(zip(scene.particles, sizes)):
         end = start + size
         if b not in files:
-            rad[start:end] = block.radius
+            rad[start:end] = (block.radius if block.radius_distribution is None
+                              else block_radii(block))
             mat[start:end] = index[block.material]
         block_of[start:end] = b
         allowed[start:end] = block.overlaps == "allow"

@@ -41,8 +41,8 @@ def _contact_table(contact, reduction: float, damping: str | None = None) -> dic
 
 def benchmark_setup(scene) -> dict:
     """Material, radius, interactions and wall material the micro-benchmarks use: the first
-    particle block's (or else the first inlet's) material and radius, the first wall's
-    material."""
+    particle block's (or else the first inlet's) material and radius (of a radius
+    distribution, its smallest radius: the shortest contact), the first wall's material."""
     if not scene.particles and not scene.inlets:
         raise SceneError(f"{scene.source}: the scene has no particles to benchmark")
     block = scene.particles[0] if scene.particles else scene.inlets[0]
@@ -52,7 +52,7 @@ def benchmark_setup(scene) -> dict:
     pp = inter.get((pmat.name, pmat.name))
     wall_mat = mats[scene.walls[0].material] if scene.walls else None
     pw = inter.get(tuple(sorted((pmat.name, wall_mat.name)))) if wall_mat is not None else None
-    return {"material": pmat, "radius": float(block.radius), "pp": pp, "wall_material": wall_mat,
+    return {"material": pmat, "radius": float(block.radius_range[0]), "pp": pp, "wall_material": wall_mat,
             "pw": pw, "speed": float(scene.simulation.max_impact_speed),
             "contact": scene.contact, "stability": scene.stability}
 

@@ -30,6 +30,19 @@ still needs particles. Accepted particles get ids ``next_id, next_id + 1, ...``
 in candidate order (every rank raises ``sim.next_id`` by the number accepted) and are
 appended, with zero force, spin and springs, on the rank that owns their position.
 
+Radius distributions: an inlet with ``radius = { distribution = ... }`` gives its k-th particle
+the k-th radius of its stream (:func:`pdem.core.sizes.sample_radii`, seeded by the inlet's seed,
+apart from the candidates' generator, whose draws stay as above with the region shrunk by the
+largest radius the distribution allows). Each rank computes, per candidate centre, its
+clearance (distance to the nearest particle surface, or wall separation) and the same
+``allreduce_array`` makes it global; then candidates are taken in order, each for the next
+sphere of the stream: accepted if its clearance is >= that sphere's radius and it does not
+overlap a sphere accepted before it in this batch. A sphere that finds no room waits for the
+next batch, and the ones behind it with it, so the inserted radii are exactly the first
+``inserted`` of the stream whatever was crowded (a small sphere never takes a large one's
+turn, which would bias the inserted distribution towards small sizes). Nothing of it needs
+checkpointing: the stream is fixed by the seed and the inserted count.
+
 Energy balance: the energy a new particle brings in (kinetic + gravitational) is booked with
 ``Simulation.book_inserted_energy``, like negative removal (the mirror image of what removed
 particles carry out), and, once the energy monitor has its reference, the monitor's budget grows
@@ -48,7 +61,9 @@ import math
 import numpy as np
 from numba import njit
 
+from pdem.core.sizes import describe, raw_moment, sample_radii
 from pdem.core.walls import wall_separation
+from pdem.engine.sizes import accept_sized
 
 CAPACITY_FRACTION = 0.3     # packing fraction random sequential addition reaches easily
 CANDIDATE_FACTOR = 8        # candidates drawn per particle a batch needs
@@ -62,9 +77,14 @@ STATE_VERSION = 1
 def region_capacity(inlet) -> int:
     """Spheres of the inlet's radius its region holds at packing fraction CAPACITY_FRACTION
     (at least 1). The region is shrunk by one radius per axis (half the margin a sphere wholly
-    inside it keeps from the faces), which makes the estimate fit small regions too."""
-    volume = float(np.prod(np.subtract(inlet.region_hi, inlet.region_lo) - inlet.radius))
-    sphere = 4.0 / 3.0 * math.pi * inlet.radius ** 3
+    inside it keeps from the faces), which makes the estimate fit small regions too. With a
+    radius distribution: shrunk by the largest radius, spheres of the mean volume 4/3 pi
+    E[r^3]."""
+    dist = inlet.radius_distribution
+    volume = float(np.prod(np.subtract(inlet.region_hi, inlet.region_lo)
+                           - inlet.radius_range[1]))
+    r3 = inlet.radius ** 3 if dist is None else raw_moment(dist, 3)
+    sphere = 4.0 / 3.0 * math.pi * r3
     return max(1, int(CAPACITY_FRACTION * volume / sphere))
 
 
@@ -169,19 +189,23 @@ def _grid(lo, hi, cell):
     return lo, 1.0 / cell, int(dims[0]), int(dims[1]), int(dims[2])
 
 
-def _local_gaps(cand, r, region_lo, region_hi, pos, rad, geom):
-    """Smallest gap of every candidate to this rank's particles and to the walls."""
+def _local_gaps(cand, r, region_lo, region_hi, pos, rad, geom, r_search=None):
+    """Smallest gap of every candidate sphere of radius ``r`` to this rank's particles and to
+    the walls, exact where it is below the gap of a sphere of radius ``r_search`` (default
+    ``r``): with r = 0 and r_search = the largest radius, the clearance of every centre, exact
+    wherever a sphere up to r_search could touch something."""
     out = np.empty(len(cand))
     near = np.zeros(0, np.int64)
     if len(rad):
-        reach = r + float(rad.max())
+        r_search = r if r_search is None else r_search
+        reach = r_search + float(rad.max())
         lo = np.asarray(region_lo) - reach
         hi = np.asarray(region_hi) + reach
         near = np.flatnonzero(np.all((pos >= lo) & (pos <= hi), axis=1))
     if len(near):
         p = np.ascontiguousarray(pos[near])
         q = np.ascontiguousarray(rad[near])
-        glo, inv, nx, ny, nz = _grid(lo, hi, r + float(q.max()))
+        glo, inv, nx, ny, nz = _grid(lo, hi, r_search + float(q.max()))
         ic = np.clip(np.floor((p - glo) * inv).astype(np.int64), 0, [nx - 1, ny - 1, nz - 1])
         cid = (ic[:, 0] * ny + ic[:, 1]) * nz + ic[:, 2]
         rows = np.argsort(cid, kind="stable").astype(np.int64)
@@ -204,6 +228,9 @@ class _InletState:
         self.interval = inlet.interval if inlet.interval is not None else default_interval(inlet)
         self.capacity = region_capacity(inlet)
         self.rng = np.random.default_rng(inlet.seed)
+        self.density = float(density)
+        self.size = inlet.radius_distribution     # None: every sphere has inlet.radius
+        self.r_max = float(inlet.radius_range[1])
         r = float(inlet.radius)
         self.mass = 4.0 / 3.0 * math.pi * r ** 3 * float(density)
         self.inertia = 0.4 * self.mass * r ** 2
@@ -281,19 +308,30 @@ class Inserter:
         k = s.batch_index(time, self.dt)
         target = s.target(k)
         need = target - s.inserted
-        r = float(inlet.radius)
+        r = s.r_max       # the inlet's radius, or the largest its distribution allows
         m = CANDIDATE_FACTOR * min(need, s.capacity) + CANDIDATE_EXTRA
         lo = np.asarray(inlet.region_lo, np.float64) + r
         span = np.maximum(np.asarray(inlet.region_hi, np.float64) - r - lo, 0.0)
         cand = lo + s.rng.random((m, 3)) * span
-        gap = _local_gaps(cand, r, inlet.region_lo, inlet.region_hi, owned["position"],
-                          owned["radius"], sim.wall_geometry)
-        gap = -sim.comm.allreduce_array(-gap, "max")
-        glo, inv, nx, ny, nz = _grid(inlet.region_lo, inlet.region_hi, 2.0 * r)
         accepted = np.zeros(need, np.int64)
         acc_gap = np.zeros(need)
-        n_acc = int(_accept_in_order(cand, r, gap, need, glo, inv, nx, ny, nz, accepted,
-                                     acc_gap))
+        glo, inv, nx, ny, nz = _grid(inlet.region_lo, inlet.region_hi, 2.0 * r)
+        if s.size is None:
+            gap = _local_gaps(cand, r, inlet.region_lo, inlet.region_hi, owned["position"],
+                              owned["radius"], sim.wall_geometry)
+            gap = -sim.comm.allreduce_array(-gap, "max")
+            n_acc = int(_accept_in_order(cand, r, gap, need, glo, inv, nx, ny, nz, accepted,
+                                         acc_gap))
+        else:
+            # the next spheres of the inlet's radius stream, in order (pdem.core.sizes): which
+            # radius enters depends only on how many entered before, never on where there
+            # was room, so the inserted radii are the requested distribution's sample
+            radii = sample_radii(s.size, inlet.seed, s.inserted, need)
+            clear = _local_gaps(cand, 0.0, inlet.region_lo, inlet.region_hi,
+                                owned["position"], owned["radius"], sim.wall_geometry, r)
+            clear = -sim.comm.allreduce_array(-clear, "max")
+            n_acc = int(accept_sized(cand, radii, clear, need, glo, inv, nx, ny, nz,
+                                     accepted, acc_gap))
         accepted = accepted[:n_acc]
         s.inserted += n_acc
         s.requested = max(s.requested, target)
@@ -308,7 +346,15 @@ class Inserter:
         gid = sim.next_id + np.arange(n_acc, dtype=np.int64)
         sim.next_id += n_acc
         vel = np.asarray(inlet.velocity, np.float64)
-        self._book_energy(sim, s, pos, vel, n_acc)
+        if s.size is None:
+            rad = np.full(n_acc, r)
+            mass = np.full(n_acc, s.mass)
+            inertia = np.full(n_acc, s.inertia)
+        else:
+            rad = radii[:n_acc]
+            mass = 4.0 / 3.0 * math.pi * rad ** 3 * s.density
+            inertia = 0.4 * mass * rad ** 2
+        self._book_energy(sim, s, pos, vel, rad, mass)
         mine = sim.decomp.layout.owner(pos) == sim.rank
         n_new = int(mine.sum())
         if n_new == 0:
@@ -316,11 +362,11 @@ class Inserter:
         known = {
             "position": pos[mine],
             "velocity": np.repeat(vel[None, :], n_new, axis=0),
-            "radius": np.full(n_new, r),
-            "mass": np.full(n_new, s.mass),
+            "radius": rad[mine],
+            "mass": mass[mine],
             "material": np.full(n_new, s.material, np.int32),
             "gid": gid[mine],
-            "inertia": np.full(n_new, s.inertia),
+            "inertia": inertia[mine],
         }
         out = {}
         for key, arr in owned.items():
@@ -334,18 +380,26 @@ class Inserter:
         return out
 
     @staticmethod
-    def _book_energy(sim, s: _InletState, pos, vel, n_acc: int) -> None:
+    def _book_energy(sim, s: _InletState, pos, vel, rad, mass) -> None:
         """Keep the energy monitor's balance: what enters is booked like negative removal."""
         g = np.asarray(sim.gravity, np.float64)
         # a new particle touches nothing, so the step that inserts it ends with the half kick
         # v + g dt/2 and no drift: booking that velocity keeps the balance exact in free fall
         v_end = vel + 0.5 * sim.dt * g
-        kinetic = 0.5 * s.mass * float(v_end @ v_end)
         mine = sim.decomp.layout.owner(pos) == sim.rank
-        here = float(kinetic * int(mine.sum()) - (s.mass * (pos[mine] @ g)).sum()) if mine.any() else 0.0
-        # releasable energy of the whole batch (every rank holds every accepted centre)
-        low = sim.lowest_level(s.inlet.radius) * float(np.linalg.norm(g))
-        releasable = float(n_acc * kinetic + (s.mass * (-(pos @ g) - low)).sum())
+        n_acc = len(pos)
+        if s.size is None:
+            kinetic = 0.5 * s.mass * float(v_end @ v_end)
+            here = (float(kinetic * int(mine.sum()) - (s.mass * (pos[mine] @ g)).sum())
+                    if mine.any() else 0.0)
+            # releasable energy of the whole batch (every rank holds every accepted centre)
+            low = sim.lowest_level(s.inlet.radius) * float(np.linalg.norm(g))
+            releasable = float(n_acc * kinetic + (s.mass * (-(pos @ g) - low)).sum())
+        else:
+            kinetic = 0.5 * mass * float(v_end @ v_end)
+            here = float((kinetic[mine] - mass[mine] * (pos[mine] @ g)).sum())
+            low = sim.monitor.lowest_levels(rad) * float(np.linalg.norm(g))
+            releasable = float((kinetic + mass * (-(pos @ g) - low)).sum())
         sim.book_inserted_energy(here, releasable)
 
     # -- reporting -------------------------------------------------------------------------
@@ -360,7 +414,11 @@ class Inserter:
         return sum(s.requested for s in self.inlets)
 
     def per_inlet(self) -> list[dict]:
+        """One dict per inlet; ``radius`` is 0.0 and ``radius_text`` describes the
+        distribution for an inlet with a radius distribution."""
         return [{"inlet": i, "material": s.inlet.material, "radius": s.inlet.radius,
+                 "radius_text": (f"r = {s.inlet.radius:g} m" if s.size is None
+                                 else describe(s.size)),
                  "count": s.inlet.count, "rate": s.inlet.rate, "interval": s.interval,
                  "requested": s.requested, "inserted": s.inserted, "batches": s.batches}
                 for i, s in enumerate(self.inlets)]
@@ -369,7 +427,7 @@ class Inserter:
         """One line per inlet: requested vs inserted (and how far behind)."""
         lines = []
         for d in self.per_inlet():
-            line = (f"inlet {d['inlet']} ({d['material']}, r = {d['radius']:g} m): requested "
+            line = (f"inlet {d['inlet']} ({d['material']}, {d['radius_text']}): requested "
                     f"{d['requested']}, inserted {d['inserted']} of {d['count']} "
                     f"({d['batches']} batches every {d['interval']:.3g} s at "
                     f"{d['rate']:g} /s)")

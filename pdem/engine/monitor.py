@@ -11,7 +11,13 @@ import math
 
 import numpy as np
 
-from pdem.core.walls import WALL_PLANE, describe_wall, lowest_centre_level, rectangle_crossing
+from pdem.core.walls import (WALL_PLANE, describe_wall, lowest_centre_level, lowest_centre_levels,
+                             rectangle_crossing)
+
+# distinct radii above which lowest_potential evaluates the levels in one array operation
+# (lowest_centre_levels) instead of one linear programme per radius; only in scenes with a
+# radius distribution, whose radii are all distinct (other scenes keep the per-radius values)
+LEVELS_AT_ONCE = 32
 
 __all__ = ["InstabilityError", "Monitor"]
 
@@ -40,6 +46,8 @@ class Monitor:
 
     def __init__(self, scene, walls, timestep, comm, gravity, domain_lo, domain_hi):
         self.stability = scene.stability
+        self._sized = any(getattr(x, "radius_distribution", None) is not None
+                          for x in tuple(scene.particles) + tuple(scene.inlets))
         self.scene_walls = scene.walls
         self.walls = walls
         self.timestep = timestep
@@ -76,8 +84,16 @@ class Monitor:
         if self._g_norm == 0.0 or len(radius) == 0:
             return 0.0
         values, inverse = np.unique(radius, return_inverse=True)
-        levels = np.array([self.lowest_level(v) for v in values])
+        if self._sized and len(values) > LEVELS_AT_ONCE:
+            levels = self.lowest_levels(values)
+        else:
+            levels = np.array([self.lowest_level(v) for v in values])
         return float(self._g_norm * (mass @ levels[inverse]))
+
+    def lowest_levels(self, radius: np.ndarray) -> np.ndarray:
+        """``lowest_level`` of every radius of ``radius`` (n,) [m], computed at once
+        (pdem.core.walls.lowest_centre_levels; not cached)."""
+        return lowest_centre_levels(self.walls, self._up, self.domain_lo, self.domain_hi, radius)
 
     def check_energy(self, step: int, time: float) -> None:
         """Energy monitor on the last diagnostics row (collective values, so every rank agrees).

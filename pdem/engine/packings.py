@@ -142,7 +142,8 @@ def load_file_blocks(scene) -> dict:
 def kind_counts(scene) -> dict:
     """``{(material name, radius): count}`` over the scene's blocks and inlets. A file block
     counts as its smallest and its largest sphere per material (the extremes of the contact
-    durations a start-up impact check must cover), each with the material's count."""
+    durations a start-up impact check must cover), each with the material's count; so does a
+    block or inlet with a radius distribution (the smallest and largest radius it allows)."""
     counts: dict = {}
 
     def add(key, n):
@@ -159,7 +160,9 @@ def kind_counts(scene) -> dict:
                     add((name, radius), len(r))
             continue
         n = len(blk.positions) if blk.positions is not None else blk.count
-        add((blk.material, float(blk.radius)), n)
+        for radius in sorted(set(blk.radius_range)):
+            add((blk.material, float(radius)), n)
     for i in getattr(scene, "inlets", ()):
-        add((i.material, float(i.radius)), i.count)
+        for radius in sorted(set(i.radius_range)):
+            add((i.material, float(radius)), i.count)
     return counts

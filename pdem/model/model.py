@@ -61,7 +61,8 @@ def rayleigh_time(scene, reduction: float) -> float:
     scaled = dataclasses.replace(scene, contact=dataclasses.replace(
         scene.contact, stiffness_reduction=float(reduction)))
     index = material_index(scene)
-    kinds = {(index[b.material], float(b.radius)) for b in scene.particles}
+    # a block with a radius distribution counts as its smallest and largest radius
+    kinds = {(index[b.material], float(r)) for b in scene.particles for r in b.radius_range}
     particles = {"material": np.array([k[0] for k in kinds], np.int32),
                  "radius": np.array([k[1] for k in kinds], float)}
     t_r, _, _ = compute_limits(scaled, particles)
@@ -121,9 +122,10 @@ class Model:
 
     def neighbour_widths(self, radius: np.ndarray) -> tuple[float, float]:
         """(skin, ghost width) [m]: the largest sphere present (``radius``) or yet to be poured
-        sets both; the skin is the scene's, else 0.3 R_max (never 0)."""
+        (the largest radius an inlet's distribution allows) sets both; the skin is the
+        scene's, else 0.3 R_max (never 0)."""
         radii = [float(radius.max())] if len(radius) else []
-        radii += [i.radius for i in self.scene.inlets]
+        radii += [i.radius_range[1] for i in self.scene.inlets]
         r_max = max(radii, default=0.0)
         skin = self.scene.neighbor.skin if self.scene.neighbor.skin is not None else 0.3 * r_max
         skin = float(skin) if skin > 0 else 1e-6
@@ -153,4 +155,4 @@ class Model:
     def smallest_radius(self, radius: np.ndarray) -> float:
         """The smallest sphere present (``radius``) or yet to be poured [m] (0 if none)."""
         radii_min = [float(radius.min())] if len(radius) else []
-        return min(radii_min + [i.radius for i in self.scene.inlets], default=0.0)
+        return min(radii_min + [i.radius_range[0] for i in self.scene.inlets], default=0.0)

@@ -90,6 +90,17 @@ Sections and keys ("required" = no default; every other key may be left out):
     ``{ lo = [...], hi = [...] }`` inside the domain with lo < hi, ``seed`` >= 0 (default 0),
     ``velocity`` 3-vector for every particle of the block (default zero). Placement: see
     :mod:`pdem.engine.generate`. An explicit block may set ``overlaps = "allow"`` (below).
+    A generated block (and an inlet) may give ``radius`` as a distribution (sampling and
+    statistics: :mod:`pdem.core.sizes`): ``{ distribution = "lognormal", median = M, sigma =
+    S, min = A, max = B }`` (ln r ~ N(ln M, S^2), S in (0, 10]), ``{ distribution = "normal",
+    mean = M, std = S, min = A, max = B }`` (both truncated to [A, B] by rejection; [A, B]
+    must keep >= 1e-3 of the untruncated law), ``{ distribution = "uniform", min = A, max =
+    B }`` (A < B, all radii in [MIN_RADIUS, MAX_LENGTH]), or ``{ distribution = "discrete",
+    radii = [...], number_fractions = [...] }`` or ``mass_fractions = [...]`` (exactly one;
+    one fraction in (0, 1] per radius, summing to 1 within FRACTION_SUM_TOL = 1e-9, then
+    divided by the sum; mass fractions become number fractions n_i ~ w_i / r_i^3). The
+    region must be at least one largest diameter wide; dt, skin and ghost width follow the
+    smallest and largest radius the distribution allows.
 ``[[particles]]`` read from a file (a settled bed, another code's packing; readers in
     :mod:`pdem.io.packing`, checks in :mod:`pdem.engine.packings`): ``file`` (required; a
     relative path is relative to the scene file's folder, or to the working folder for an
@@ -118,7 +129,7 @@ Sections and keys ("required" = no default; every other key may be left out):
     them. Without it, the first overlapping pair or touched wall is an error that names this
     option.
 ``[[inlets]]`` (optional): pour insertion (see :mod:`pdem.engine.insertion`). ``material``, ``radius`` >
-    0 [m], ``count`` >= 1 (particles to insert in total), ``rate`` > 0 [particles/s] and
+    0 [m] (or a distribution, as for a generated block), ``count`` >= 1 (particles to insert in total), ``rate`` > 0 [particles/s] and
     ``region = { lo = [...], hi = [...] }`` (inside the domain, lo < hi, at least one diameter
     on every axis) required; ``velocity`` 3-vector [m/s] (default zero), ``seed`` >= 0 (default
     0), ``start`` >= 0 [s] (default 0), ``interval`` > 0 [s] between insertion batches (default
@@ -184,6 +195,7 @@ from pdem.scene.types import (
     Wall,
     ParticleBlock,
     ParticleFile,
+    RadiusDistribution,
     Inlet,
     OutputSettings,
     NeighborSettings,
@@ -198,6 +210,7 @@ from pdem.scene.types import (
     ROLLING_MODELS,
     WALL_KINDS,
     ARRANGEMENTS,
+    RADIUS_DISTRIBUTIONS,
     PACKING_FORMATS,
     OVERLAP_POLICIES,
     DECOMPOSITION_AXES,
@@ -226,6 +239,7 @@ __all__ = [
     "Wall",
     "ParticleBlock",
     "ParticleFile",
+    "RadiusDistribution",
     "Inlet",
     "OutputSettings",
     "NeighborSettings",
@@ -246,6 +260,7 @@ __all__ = [
     "ROLLING_MODELS",
     "WALL_KINDS",
     "ARRANGEMENTS",
+    "RADIUS_DISTRIBUTIONS",
     "PACKING_FORMATS",
     "OVERLAP_POLICIES",
     "DECOMPOSITION_AXES",

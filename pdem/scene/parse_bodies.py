@@ -8,8 +8,9 @@ from typing import Tuple
 
 from pdem.scene.reader import _SEED, _Reader, _count, _fmt, _interval
 from pdem.scene.parse_files import parse_file_block
-from pdem.scene.types import (ARRANGEMENTS, MAX_COUNT, MAX_LENGTH, MAX_SPEED, MAX_SPIN,
-                              MAX_TIME, MIN_RADIUS, OVERLAP_POLICIES, WALL_KINDS, Domain, Inlet,
+from pdem.scene.parse_sizes import describe_radius, parse_radius
+from pdem.scene.types import (ARRANGEMENTS, MAX_COUNT, MAX_SPEED, MAX_SPIN,
+                              MAX_TIME, OVERLAP_POLICIES, WALL_KINDS, Domain, Inlet,
                               Interaction, ParticleBlock, Vec3, Wall)
 
 _PLANE_KEYS = ("kind", "point", "normal", "material", "name")
@@ -106,8 +107,7 @@ def _parse_particles(r: _Reader, doc: dict, names: Tuple[str, ...],
         else:
             r.check_keys(t, path, _GENERATED_KEYS, what="a generated [[particles]] block")
         material = _material_ref(r, t, f"{path}.material", names)
-        radius = r.number(t, "radius", f"{path}.radius",
-                          check=_interval(MIN_RADIUS, MAX_LENGTH, True, True), unit="m")
+        radius, dist = parse_radius(r, t, path, allow_distribution=not explicit)
         if explicit:
             positions = r.vec3_list(t, "positions", f"{path}.positions")
             for j, p in enumerate(positions):
@@ -130,17 +130,18 @@ def _parse_particles(r: _Reader, doc: dict, names: Tuple[str, ...],
             continue
         count = r.integer(t, "count", f"{path}.count", check=_count(MAX_COUNT))
         arrangement = r.choice(t, "arrangement", f"{path}.arrangement", ARRANGEMENTS)
-        lo, hi = _parse_region(r, t, path, domain, radius)
+        lo, hi = _parse_region(r, t, path, domain, radius, dist)
         seed = r.integer(t, "seed", f"{path}.seed", 0, _SEED)
         velocity = r.vec3(t, "velocity", f"{path}.velocity", (0.0, 0.0, 0.0), MAX_SPEED, "m/s")
         out.append(ParticleBlock(material=material, radius=radius, count=count,
                                  arrangement=arrangement, region_lo=lo, region_hi=hi, seed=seed,
-                                 velocity=velocity))
+                                 velocity=velocity, radius_distribution=dist))
     return tuple(out)
 
 
-def _parse_region(r: _Reader, t: dict, path: str, domain: Domain, radius: float):
-    """``region = { lo, hi }`` inside the domain, lo < hi, >= one diameter on every axis."""
+def _parse_region(r: _Reader, t: dict, path: str, domain: Domain, radius: float, dist=None):
+    """``region = { lo, hi }`` inside the domain, lo < hi, >= one (largest) diameter on every
+    axis."""
     dom = f"domain lo = {_fmt(list(domain.lo))}, hi = {_fmt(list(domain.hi))}"
     if "region" not in t:
         raise r.fail(f"{path}.region", "missing; required: region = { lo = [x, y, z], "
@@ -159,9 +160,12 @@ def _parse_region(r: _Reader, t: dict, path: str, domain: Domain, radius: float)
     for key, v in (("lo", lo), ("hi", hi)):
         if not all(dlo <= x <= dhi for x, dlo, dhi in zip(v, domain.lo, domain.hi)):
             raise r.fail(f"{path}.region.{key}", f"region must lie inside the {dom}", list(v))
+    if dist is not None:
+        radius = dist.max
     thin = [ax for ax, a, b in zip("xyz", lo, hi) if not b - a >= 2.0 * radius]
     if thin:
-        raise r.fail(f"{path}.region", f"too small for spheres of radius {radius:g}: the "
+        raise r.fail(f"{path}.region", f"too small for spheres of "
+                     f"{describe_radius(radius, dist)}: the "
                      f"extent must be >= one diameter ({2 * radius:g}) on every axis "
                      f"(fails on {', '.join(thin)})")
     return lo, hi
@@ -175,15 +179,14 @@ def _parse_inlets(r: _Reader, doc: dict, names: Tuple[str, ...],
         path = f"inlets[{i}]"
         r.check_keys(t, path, _INLET_KEYS, what="[[inlets]]")
         material = _material_ref(r, t, f"{path}.material", names)
-        radius = r.number(t, "radius", f"{path}.radius",
-                          check=_interval(MIN_RADIUS, MAX_LENGTH, True, True), unit="m")
+        radius, dist = parse_radius(r, t, path)
         count = r.integer(t, "count", f"{path}.count", check=_count(MAX_COUNT))
         rate = r.number(t, "rate", f"{path}.rate", check=_interval(1e-6, 1e9, True, True),
                         unit="particles/s")
-        lo, hi = _parse_region(r, t, path, domain, radius)
+        lo, hi = _parse_region(r, t, path, domain, radius, dist)
         out.append(Inlet(
             material=material, radius=radius, count=count, rate=rate, region_lo=lo,
-            region_hi=hi,
+            region_hi=hi, radius_distribution=dist,
             velocity=r.vec3(t, "velocity", f"{path}.velocity", (0.0, 0.0, 0.0), MAX_SPEED,
                             "m/s"),
             seed=r.integer(t, "seed", f"{path}.seed", 0, _SEED),

@@ -84,9 +84,37 @@ class ParticleFile:
 
 
 @dataclass(frozen=True)
-class ParticleBlock:
+class RadiusDistribution:
+    """``radius = { distribution = ... }`` of a generated block or an inlet; sampled and
+    summarised by :mod:`pdem.core.sizes`."""
+    distribution: str                # one of RADIUS_DISTRIBUTIONS
+    min: float                       # m: smallest radius (discrete: the smallest of radii)
+    max: float                       # m: largest radius (discrete: the largest of radii)
+    median: float = 0.0              # lognormal: median of r before truncation [m]
+    sigma: float = 0.0               # lognormal: standard deviation of ln r [-]
+    mean: float = 0.0                # normal: mean of r before truncation [m]
+    std: float = 0.0                 # normal: standard deviation of r before truncation [m]
+    radii: Tuple[float, ...] = ()    # discrete [m], as given
+    number_fractions: Tuple[float, ...] = ()  # discrete: normalised (from mass_fractions if given)
+    mass_fractions: Tuple[float, ...] = ()    # discrete: normalised (from number_fractions if given)
+    given: str = ""                  # discrete: "number_fractions" | "mass_fractions"
+
+
+class _Sized:
+    """The radius range of a block or an inlet: one radius, or a distribution's support."""
+
+    @property
+    def radius_range(self) -> Tuple[float, float]:
+        """(smallest, largest) radius [m] the block or inlet can create."""
+        d = self.radius_distribution
+        return (d.min, d.max) if d is not None else (self.radius, self.radius)
+
+
+@dataclass(frozen=True)
+class ParticleBlock(_Sized):
     material: str                    # "" for a file block with a types map
-    radius: float                    # 0.0 for a file block whose file gives the radii
+    radius: float                    # 0.0 for a file block whose file gives the radii, and for
+                                     # a radius_distribution
     # explicit particles
     positions: Optional[Tuple[Vec3, ...]] = None
     velocities: Optional[Tuple[Vec3, ...]] = None
@@ -101,13 +129,14 @@ class ParticleBlock:
     # particles read from a file (pdem.io.packing)
     file: Optional[ParticleFile] = None
     overlaps: str = "error"          # "allow": explicit / file particles may start in contact
+    radius_distribution: Optional[RadiusDistribution] = None   # generated blocks only
 
 
 @dataclass(frozen=True)
-class Inlet:
+class Inlet(_Sized):
     """A pour inlet: ``count`` spheres enter ``region`` at ``rate`` per second (pdem.engine.insertion)."""
     material: str = ""
-    radius: float = 0.0                          # m
+    radius: float = 0.0                          # m (0.0 with a radius_distribution)
     count: int = 0                               # particles to insert in total (>= 1)
     rate: float = 0.0                            # particles per second (> 0)
     region_lo: Vec3 = (0.0, 0.0, 0.0)            # insertion box, inside the domain
@@ -116,6 +145,7 @@ class Inlet:
     seed: int = 0                                # numpy default_rng seed (>= 0)
     start: float = 0.0                           # s, when insertion begins (>= 0)
     interval: Optional[float] = None             # s between batches; None: derived
+    radius_distribution: Optional[RadiusDistribution] = None
 
 
 @dataclass(frozen=True)
@@ -178,6 +208,7 @@ TANGENTIAL_MODELS = ("mindlin", "none")
 ROLLING_MODELS = ("none", "constant_torque", "epsd")
 WALL_KINDS = ("plane", "rectangle")
 ARRANGEMENTS = ("random", "lattice")
+RADIUS_DISTRIBUTIONS = ("lognormal", "normal", "uniform", "discrete")
 PACKING_FORMATS = ("lammps-data", "csv", "pdem")
 OVERLAP_POLICIES = ("error", "allow")
 DECOMPOSITION_AXES = ("auto", "x", "y", "z")
@@ -201,6 +232,8 @@ MAX_STIFFNESS_REDUCTION = 1e6
 MAX_COUNT = 10 ** 8       # particles per block or inlet
 MAX_RANKS = 10 ** 6       # bricks along one axis of [decomposition] grid
 MAX_SEED = 2 ** 63 - 1    # stored as int64
+MAX_LOG_SIGMA = 10.0      # sigma of ln r: a factor e^10 ~ 22000 per standard deviation
+FRACTION_SUM_TOL = 1e-9   # discrete fractions must sum to 1 within it (then divided by the sum)
 MAX_COEFFICIENT = 100.0   # friction, rolling friction, stability tolerances
 MAX_ENERGY_GROWTH = 1e12  # pdem.app.sweep measures unstable impacts with the monitor relaxed to it
 MIN_DT_FRACTION = 1e-3     # below it a contact takes thousands of steps (see pdem.engine.startcheck)

@@ -74,6 +74,12 @@ def unsupported_features(scene) -> list[str]:
     for w in scene.walls:
         if w.kind not in ("plane", "rectangle"):
             bad.append(f"wall {w.name or '?'!r} of kind {w.kind!r}")
+    for label, items in (("particles", scene.particles), ("inlets", scene.inlets)):
+        for i, x in enumerate(items):
+            if getattr(x, "radius_distribution", None) is not None:
+                bad.append(f"{label}[{i}].radius = {{ distribution = "
+                           f"{x.radius_distribution.distribution!r} }} (one radius per "
+                           "block or inlet is written)")
     return bad
 
 
