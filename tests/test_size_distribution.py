@@ -132,6 +132,35 @@ def test_truncated_normal_mean_and_std():
     assert req["std"] == pytest.approx(math.sqrt(var), rel=1e-9)
 
 
+def test_truncated_normal_mass_quantiles_against_quadrature():
+    """d10/d50/d90 by mass of the truncated normal: the closed-form mass CDF against a
+    trapezoidal quadrature of r^3 times the density on a fine grid."""
+    mu, s, a, b = 0.003, 0.0006, 0.002, 0.0045
+    req = requested_stats(RadiusDistribution("normal", a, b, mean=mu, std=s))
+    x = np.linspace(a, b, 200001)
+    w = x ** 3 * np.exp(-0.5 * ((x - mu) / s) ** 2)
+    cdf = np.concatenate([[0.0], np.cumsum(0.5 * (w[1:] + w[:-1]) * np.diff(x))])
+    cdf /= cdf[-1]
+    for key, q in (("d10", 0.1), ("d50", 0.5), ("d90", 0.9)):
+        assert req[key] == pytest.approx(2 * np.interp(q, cdf, x), rel=1e-6)
+
+
+def test_lowest_levels_of_many_radii_equal_the_one_radius_programme():
+    """The energy monitor's lowest centre level, for every radius of a distribution at once,
+    equals the one-radius linear programme (sandpile box, gravity straight and tilted)."""
+    from pdem.core.materials import material_index
+    from pdem.core.walls import WallSet, lowest_centre_level, lowest_centre_levels
+    from pdem.scene import load_scene
+    sc = load_scene("sandpile")
+    walls = WallSet.from_scene(sc, material_index(sc))
+    radii = np.linspace(0.001, 0.006, 7)
+    tilted = np.array([0.3, 0.1, 0.9]) / np.linalg.norm([0.3, 0.1, 0.9])
+    for up in (np.array([0.0, 0.0, 1.0]), tilted):
+        one = [lowest_centre_level(walls, up, sc.domain.lo, sc.domain.hi, r) for r in radii]
+        many = lowest_centre_levels(walls, up, sc.domain.lo, sc.domain.hi, radii)
+        assert np.allclose(many, one, rtol=0, atol=1e-15)
+
+
 def test_lognormal_median_and_mass_median():
     """Cut symmetrically in ln r about the median, the truncated law keeps that median; its
     mass-weighted law is lognormal with ln-median ln m + 3 sigma^2 (Hatch-Choate), cut at the
@@ -368,6 +397,36 @@ def test_fused_and_step_by_step_pour_give_the_same_bits():
     sa, sb = a.global_state(), b.global_state()
     for key in sa:
         assert np.array_equal(sa[key], sb[key]), key
+
+
+def test_restart_continues_a_polydisperse_pour_bit_for_bit(tmp_path):
+    """The radius stream needs no state of its own: a restart between batches inserts the same
+    radii at the same places as the run without one."""
+    from decomposition import SelfComm
+    from pdem.engine.driver import run_simulation
+    from pdem.engine.state import load_checkpoint_collective, restore_insertion
+    sc = pour_scene(block=True)
+    quiet = dict(log=lambda *a: None, write_frames=False, handle_signals=False)
+    full = Simulation(sc, check_impacts=False)
+    run_simulation(full, 700, tmp_path / "full", **quiet)
+    first = Simulation(sc, check_impacts=False)
+    run_simulation(first, 300, tmp_path / "split", **quiet)
+    ck = load_checkpoint_collective(tmp_path / "split" / "checkpoint.h5", sc, SelfComm())
+    second = Simulation(sc, restart=ck.state, check_impacts=False)
+    restore_insertion(second, ck.state)
+    run_simulation(second, 400, tmp_path / "split", restarted=True, **quiet)
+    assert full.inserter.inserted == second.inserter.inserted > first.inserter.inserted
+    a, b = full.global_state(), second.global_state()
+    for key in a:
+        assert np.array_equal(a[key], b[key]), key
+
+
+def test_liggghts_writer_refuses_a_distribution():
+    sys.path.insert(0, str(HERE.parent / "scripts"))
+    from bench.scene_input import unsupported_features
+    bad = unsupported_features(pour_scene(block=True))
+    assert [b.split(" =")[0] for b in bad] == ["particles[0].radius", "inlets[0].radius"]
+    assert unsupported_features(pour_scene(radius="0.0025")) == []
 
 
 def test_single_radius_scene_is_unchanged():

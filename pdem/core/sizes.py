@@ -30,10 +30,10 @@ generator state (the inserted count is enough).
 Statistics (:func:`requested_stats`, :func:`sample_stats`)
 ----------------------------------------------------------
 ``mean`` and ``std`` of the radius (by number) [m] and ``d10``, ``d50``, ``d90``: the diameters
-[m] below which 10, 50 and 90 % of the mass lies (mass of a sphere ~ r^3, one material per
-block or inlet). For the requested distribution they are closed forms of the truncated laws
-(Johnson, Kotz & Balakrishnan 1994, Continuous Univariate Distributions vol. 1, 2nd ed.:
-ch. 13 for the truncated normal, ch. 14 for the lognormal's moments), the mass quantiles by bisection of the
+[m] below which 10, 50 and 90 % of the mass lies (mass of a sphere ~ r^3, one material per block
+or inlet). For the requested distribution they are closed forms of the truncated laws (Johnson,
+Kotz & Balakrishnan 1994, Continuous Univariate Distributions vol. 1, 2nd ed.: ch. 13 for the
+truncated normal, ch. 14 for the lognormal's moments), the mass quantiles by bisection of the
 closed-form mass CDF. For a discrete distribution (and for a sample) d_q is twice the smallest
 radius at which the cumulative mass fraction reaches q.
 """
@@ -229,8 +229,9 @@ def describe(dist) -> str:
     """One-line description of a distribution, as a scene writes it."""
     kind = dist.distribution
     if kind == "discrete":
-        pairs = ", ".join(f"{r:g}: {f:.4g}" for r, f in zip(dist.radii, dist.number_fractions))
-        return f"discrete (radius: number fraction) {pairs} m"
+        radii = ", ".join(f"{r:g}" for r in dist.radii)
+        fractions = ", ".join(f"{f:.4g}" for f in dist.number_fractions)
+        return f"discrete: radii [{radii}] m, number fractions [{fractions}]"
     if kind == "uniform":
         return f"uniform in [{dist.min:g}, {dist.max:g}] m"
     if kind == "normal":

@@ -52,8 +52,8 @@ def benchmark_setup(scene) -> dict:
     pp = inter.get((pmat.name, pmat.name))
     wall_mat = mats[scene.walls[0].material] if scene.walls else None
     pw = inter.get(tuple(sorted((pmat.name, wall_mat.name)))) if wall_mat is not None else None
-    return {"material": pmat, "radius": float(block.radius_range[0]), "pp": pp, "wall_material": wall_mat,
-            "pw": pw, "speed": float(scene.simulation.max_impact_speed),
+    return {"material": pmat, "radius": float(block.radius_range[0]), "pp": pp,
+            "wall_material": wall_mat, "pw": pw, "speed": float(scene.simulation.max_impact_speed),
             "contact": scene.contact, "stability": scene.stability}
 
 

@@ -13,6 +13,7 @@ import numpy as np
 
 from pdem.core.walls import (WALL_PLANE, describe_wall, lowest_centre_level, lowest_centre_levels,
                              rectangle_crossing)
+from pdem.engine.sizes import has_distributions
 
 # distinct radii above which lowest_potential evaluates the levels in one array operation
 # (lowest_centre_levels) instead of one linear programme per radius; only in scenes with a
@@ -46,8 +47,7 @@ class Monitor:
 
     def __init__(self, scene, walls, timestep, comm, gravity, domain_lo, domain_hi):
         self.stability = scene.stability
-        self._sized = any(getattr(x, "radius_distribution", None) is not None
-                          for x in tuple(scene.particles) + tuple(scene.inlets))
+        self._sized = has_distributions(scene)
         self.scene_walls = scene.walls
         self.walls = walls
         self.timestep = timestep

@@ -128,14 +128,14 @@ Sections and keys ("required" = no default; every other key may be left out):
     wall is still refused, and later blocks are still checked against (and placed around)
     them. Without it, the first overlapping pair or touched wall is an error that names this
     option.
-``[[inlets]]`` (optional): pour insertion (see :mod:`pdem.engine.insertion`). ``material``, ``radius`` >
-    0 [m] (or a distribution, as for a generated block), ``count`` >= 1 (particles to insert in total), ``rate`` > 0 [particles/s] and
-    ``region = { lo = [...], hi = [...] }`` (inside the domain, lo < hi, at least one diameter
-    on every axis) required; ``velocity`` 3-vector [m/s] (default zero), ``seed`` >= 0 (default
-    0), ``start`` >= 0 [s] (default 0), ``interval`` > 0 [s] between insertion batches (default
-    ``None``: the time the rate needs to fill half the region's capacity, see
-    :func:`pdem.engine.insertion.default_interval`). Inlet materials count as particle materials for
-    the [[interactions]] rule below.
+``[[inlets]]`` (optional): pour insertion (see :mod:`pdem.engine.insertion`). ``material``,
+    ``radius`` > 0 [m] (or a distribution, as for a generated block), ``count`` >= 1 (particles
+    to insert in total), ``rate`` > 0 [particles/s] and ``region = { lo = [...], hi = [...] }``
+    (inside the domain, lo < hi, at least one diameter on every axis) required; ``velocity``
+    3-vector [m/s] (default zero), ``seed`` >= 0 (default 0), ``start`` >= 0 [s] (default 0),
+    ``interval`` > 0 [s] between insertion batches (default ``None``: the time the rate needs to
+    fill half the region's capacity, see :func:`pdem.engine.insertion.default_interval`). Inlet
+    materials count as particle materials for the [[interactions]] rule below.
 ``[output]`` (required): ``interval`` > 0 [s] required; ``diagnostics_every`` >= 1 [steps]
     (default 100); ``progress_every`` > 0 [wall s] (default 2.0); ``formats`` = non-empty array
     of distinct ``"xdmf"`` (XDMF 3 + HDF5: particles.xmf / particles.h5) and ``"vtu"`` (one VTU

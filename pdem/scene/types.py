@@ -95,8 +95,8 @@ class RadiusDistribution:
     mean: float = 0.0                # normal: mean of r before truncation [m]
     std: float = 0.0                 # normal: standard deviation of r before truncation [m]
     radii: Tuple[float, ...] = ()    # discrete [m], as given
-    number_fractions: Tuple[float, ...] = ()  # discrete: normalised (from mass_fractions if given)
-    mass_fractions: Tuple[float, ...] = ()    # discrete: normalised (from number_fractions if given)
+    number_fractions: Tuple[float, ...] = ()  # discrete: normalised (or from mass_fractions)
+    mass_fractions: Tuple[float, ...] = ()    # discrete: normalised (or from number_fractions)
     given: str = ""                  # discrete: "number_fractions" | "mass_fractions"
 
 
