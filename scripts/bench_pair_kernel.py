@@ -31,7 +31,7 @@ import pdem.core.contact as kernel  # noqa: E402
 
 WRITE_BACK = "        for k in range(m):\n            q = touching[first + k]"
 END = "    return contacts, max_ratio"
-LAW_CALL = "        _contact_block(b, m, uniform, coef, hertz, tangential, dt)\n"
+LAW_CALL = "        _contact_block(b, m, hertz, tangential, walton, dt)\n"
 
 
 def variant(source: str, cut_from: str | None, drop_law: bool = False):

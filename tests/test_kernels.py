@@ -315,7 +315,7 @@ def test_block_loops_compile_to_simd(name, rows):
 
     fn = numba.njit(error_model="numpy")(getattr(kernel, name).py_func)
     b = np.ones(getattr(kernel, rows) * BLOCK)
-    fn(b, BLOCK, True, True, 1e-7)
+    fn(b, BLOCK, True, True, False, 1e-7)
     asm = "".join(fn.inspect_asm().values())
     assert len(re.findall(r"\bv?sqrtpd\b", asm)) >= 4, "contact law no longer vectorised (sqrt)"
     assert len(re.findall(r"\bv?divpd\b", asm)) >= 1, "contact law no longer vectorised (div)"

@@ -14,6 +14,27 @@ points (lever arm = sphere radius, as LAMMPS and LIGGGHTS use), v_n = v . n, v_t
     hertz:  Kn = 4/3 E* sqrt(R* delta_n);  linear: Kn = k_lin + k_lin_per_mass M*
     mindlin: Kt = 8 G* sqrt(R* delta_n)                      (paper Eq. 5, with delta_n)
 
+walton_braun (Walton & Braun 1986, J. Rheol. 30:949, their hysteretic "partially latching
+spring", in the form of Luding 2008, Granular Matter 10:235, without his adhesive branch): a
+loading spring K1 (= k_lin, ``[contact] linear_stiffness``) and a stiffer unloading spring
+K2 = K1 / e^2 (the pair's restitution e, column P_K_UNLOAD), with delta_max the largest overlap
+of the contact so far (contact history, carried like the tangential spring and reset when the
+pair comes apart):
+
+    delta_max = max(delta_max, delta_n)
+    Fn = max(0, min(K1 delta_n, K1 delta_max - K2 (delta_max - delta_n)))
+       = K1 delta_n                 while delta_n grows to a new maximum (the loading line),
+         K2 (delta_n - delta_0)     on unloading and reloading, delta_0 = (1 - K1/K2) delta_max,
+
+back onto the loading line when it reaches delta_max, and 0 below delta_0 (the permanent
+overlap, where the spheres separate). No dashpot: the loop's area 1/2 K1 delta_max^2 (1 - K1/K2)
+is the dissipation, so that a binary impact at any speed v gives delta_max = v sqrt(M*/K1) and
+the rebound speed v sqrt(K1/K2) = e v exactly. Kn (for Kt's dashpot ratio and the epsd rolling
+stiffness) is K1. The tangential part is that of the other normal models (mindlin: Kt from G*
+and delta_n as above, the same loading rule and Coulomb cap on this Fn), as pdem already
+combines it with the linear normal model; with damping "none" (the only damping allowed with
+walton_braun, pdem.scene) its dashpot is zero too.
+
 xi is the tangential spring (history): each step it is rotated into the current tangent plane
 (keeping its length), scaled by Kt_old/Kt_new while the overlap grows (so that loading the normal
 contact does not create tangential force from nothing), then incremented by v_t dt; while sliding it is rescaled so that Kt |xi|
@@ -64,11 +85,13 @@ P_K_LIN_PER_MASS = 6  # linear normal stiffness per effective mass [1/s^2]
 P_MU_ROLL = 7        # rolling friction coefficient [-]: limiting torque mu_r R* Fn
 P_ETA_ROLL = 8       # epsd rolling dashpot damping ratio [-]
 P_KT_KN_ROOT = 9     # hertz + mindlin: sqrt(Kt / Kn) = sqrt(8 G* / (4/3 E*)) = sqrt(6 G*/E*) [-]
-N_PARAMS = 10
+P_K_UNLOAD = 10      # walton_braun: unloading stiffness K2 = K1 / e^2 [N/m] (0 otherwise)
+N_PARAMS = 11
 
 # sub-model ids (``none`` is a real sub-model with id 0 where it exists)
 NORMAL_HERTZ = 0
 NORMAL_LINEAR = 1
+NORMAL_WALTON_BRAUN = 2
 TANGENTIAL_NONE = 0
 TANGENTIAL_MINDLIN = 1
 ROLLING_NONE = 0
@@ -173,15 +196,19 @@ def rolling_torque(nx, ny, nz, wx, wy, wz, fn, R_eff, I_eff, I_spin, kn, params,
 
 @njit(cache=True, inline="always")
 def contact_law(nx, ny, nz, overlap, vx, vy, vz, R_eff, M_eff, E_eff, G_eff, zeta_n, zeta_t, mu,
-                k_lin, k_lin_per_mass, kt_kn_root, hertz, tangential, sx, sy, sz, dt):
+                k_lin, k_lin_per_mass, kt_kn_root, hertz, tangential, sx, sy, sz, dt, walton,
+                k_unload, delta_max):
     """The contact law of the module docstring for one contact, as a pure function.
 
     n [-] unit normal towards i; overlap [m] > 0; v [m/s] relative contact velocity; R_eff [m],
     M_eff [kg]; E_eff, G_eff [Pa], zeta_n, zeta_t, mu [-], k_lin [N/m], k_lin_per_mass [1/s^2],
     kt_kn_root = sqrt(6 G*/E*) [-] (the parameter table's columns for this pair); hertz /
-    tangential select the sub-models; (sx, sy, sz) [m] the stored tangential spring; dt [s].
-    Returns (Fx, Fy, Fz, Tx, Ty, Tz, sx', sy', sz', Fn, Kn): F [N] on i, T = n x Ft [N], the
-    updated spring [m], the normal force magnitude [N] and Kn [N/m].
+    tangential / walton select the sub-models (hertz and walton never both); (sx, sy, sz) [m]
+    the stored tangential spring; dt [s]; k_unload [N/m] and delta_max [m] (the stored largest
+    overlap) of walton_braun, ignored otherwise.
+    Returns (Fx, Fy, Fz, Tx, Ty, Tz, sx', sy', sz', Fn, Kn, delta_max'): F [N] on i,
+    T = n x Ft [N], the updated spring [m], the normal force magnitude [N], Kn [N/m] and the
+    updated largest overlap [m] (walton_braun; the input otherwise).
 
     Written without data-dependent control flow other than simple selects, so that the block
     loop of ``pair_forces`` vectorises (SIMD lanes compute the same IEEE operations as the
@@ -200,10 +227,17 @@ def contact_law(nx, ny, nz, overlap, vx, vy, vz, R_eff, M_eff, E_eff, G_eff, zet
     sqrt_ro = math.sqrt(R_eff * overlap)
     kn = 4.0 / 3.0 * E_eff * sqrt_ro if hertz else k_lin + k_lin_per_mass * M_eff
     root_kn_m = math.sqrt(kn * M_eff)
-    fn = kn * overlap - 2.0 * zeta_n * root_kn_m * vn
+    if walton:
+        # loading line K1 delta, or the unloading line through (delta_max, K1 delta_max) of
+        # slope K2, whichever is lower; written from delta_max so that both give exactly
+        # K1 delta_max there (no cancellation between two large products)
+        delta_max = max(delta_max, overlap)
+        fn = min(kn * overlap, kn * delta_max - k_unload * (delta_max - overlap))
+    else:
+        fn = kn * overlap - 2.0 * zeta_n * root_kn_m * vn
     fn = max(fn, 0.0)               # never attractive
     if not tangential:
-        return fn * nx, fn * ny, fn * nz, 0.0, 0.0, 0.0, sx, sy, sz, fn, kn
+        return fn * nx, fn * ny, fn * nz, 0.0, 0.0, 0.0, sx, sy, sz, fn, kn, delta_max
     # tangential relative velocity
     tvx = vx - vn * nx
     tvy = vy - vn * ny
@@ -260,7 +294,7 @@ def contact_law(nx, ny, nz, overlap, vx, vy, vz, R_eff, M_eff, E_eff, G_eff, zet
     tx = ny * ftz - nz * fty
     ty = nz * ftx - nx * ftz
     tz = nx * fty - ny * ftx
-    return fn * nx + ftx, fn * ny + fty, fn * nz + ftz, tx, ty, tz, sx, sy, sz, fn, kn
+    return fn * nx + ftx, fn * ny + fty, fn * nz + ftz, tx, ty, tz, sx, sy, sz, fn, kn, delta_max
 
 
 @njit(cache=True, inline="always")
@@ -270,11 +304,14 @@ def contact_force(nx, ny, nz, overlap, vx, vy, vz, R_eff, M_eff, params, mi, mj,
 
     n [-] unit normal towards i; overlap [m] > 0; v [m/s] relative contact velocity;
     params[mi, mj]: the pair's parameter row (indexed in place: a row view per contact costs
-    more than the contact law); hist: (n_contacts, 3) tangential springs [m], row h updated in
-    place (unused when tangential_model == TANGENTIAL_NONE).
+    more than the contact law); hist: (n_contacts, H) contact history, row h updated in place:
+    columns 0-2 the tangential spring [m] (mindlin), then delta_max [m] (walton_braun; column
+    0 without mindlin); unused when neither applies.
     Returns (Fx, Fy, Fz, Tx, Ty, Tz) with F [N] the force on i and T = n x Ft [N].
     """
     tangential = tangential_model != TANGENTIAL_NONE
+    walton = normal_model == NORMAL_WALTON_BRAUN
+    dcol = 3 if tangential else 0
     if tangential:
         sx = hist[h, 0]
         sy = hist[h, 1]
@@ -283,15 +320,19 @@ def contact_force(nx, ny, nz, overlap, vx, vy, vz, R_eff, M_eff, params, mi, mj,
         sx = 0.0
         sy = 0.0
         sz = 0.0
-    fx, fy, fz, tx, ty, tz, sx, sy, sz, _, _ = contact_law(
+    dmax = hist[h, dcol] if walton else 0.0
+    fx, fy, fz, tx, ty, tz, sx, sy, sz, _, _, dmax = contact_law(
         nx, ny, nz, overlap, vx, vy, vz, R_eff, M_eff, params[mi, mj, P_E_EFF],
         params[mi, mj, P_G_EFF], params[mi, mj, P_ZETA_N], params[mi, mj, P_ZETA_T],
         params[mi, mj, P_MU], params[mi, mj, P_K_LIN], params[mi, mj, P_K_LIN_PER_MASS],
-        params[mi, mj, P_KT_KN_ROOT], normal_model == NORMAL_HERTZ, tangential, sx, sy, sz, dt)
+        params[mi, mj, P_KT_KN_ROOT], normal_model == NORMAL_HERTZ, tangential, sx, sy, sz, dt,
+        walton, params[mi, mj, P_K_UNLOAD], dmax)
     if tangential:
         hist[h, 0] = sx
         hist[h, 1] = sy
         hist[h, 2] = sz
+    if walton:
+        hist[h, dcol] = dmax
     return fx, fy, fz, tx, ty, tz
 
 
@@ -306,7 +347,7 @@ BLOCK = 64
 (_DX, _DY, _DZ, _RA, _RB, _MA, _MB, _VX, _VY, _VZ, _WX, _WY, _WZ, _SX, _SY, _SZ,
  _E, _G, _ZN, _ZT, _MU, _KL, _KLM, _KR,
  _FX, _FY, _FZ, _TX, _TY, _TZ, _OSX, _OSY, _OSZ, _RATIO, _NX, _NY, _NZ, _FN, _REFF, _KN,
- _N_ROWS) = range(41)
+ _DM, _K2, _ODM, _N_ROWS) = range(44)
 COEFFICIENT_COLUMNS = (P_E_EFF, P_G_EFF, P_ZETA_N, P_ZETA_T, P_MU, P_K_LIN, P_K_LIN_PER_MASS,
                         P_KT_KN_ROOT)
 
@@ -330,8 +371,18 @@ def fill_coefficient_rows(b, first_row, params, mi, mj):
             b[(first_row + r) * BLOCK + k] = v
 
 
+@njit(cache=True)
+def fill_unload_row(b, row, params, mi, mj):
+    """Fill block row ``row`` with the walton_braun unloading stiffness K2 [N/m] of material
+    pair (mi, mj) for every contact slot (a row of its own, staged only for walton_braun, so
+    that the other models copy no more coefficients than before)."""
+    v = params[mi, mj, P_K_UNLOAD]
+    for k in range(BLOCK):
+        b[row * BLOCK + k] = v
+
+
 @njit(cache=True, inline="always", error_model="numpy")
-def _contact_block_loop(b, m, hertz, tangential, dt):
+def _contact_block_loop(b, m, hertz, tangential, walton, dt):
     for k in range(m):
         dx = b[_DX * BLOCK + k]
         dy = b[_DY * BLOCK + k]
@@ -359,11 +410,16 @@ def _contact_block_loop(b, m, hertz, tangential, dt):
         vx = b[_VX * BLOCK + k] - (wy * nz - wz * ny)
         vy = b[_VY * BLOCK + k] - (wz * nx - wx * nz)
         vz = b[_VZ * BLOCK + k] - (wx * ny - wy * nx)
-        fx, fy, fz, tx, ty, tz, sx, sy, sz, fn, kn = contact_law(
+        # walton_braun's rows are read and written only in its own copies of the loop
+        k2 = b[_K2 * BLOCK + k] if walton else 0.0
+        dm = b[_DM * BLOCK + k] if walton else 0.0
+        fx, fy, fz, tx, ty, tz, sx, sy, sz, fn, kn, dm = contact_law(
             nx, ny, nz, overlap, vx, vy, vz, R_eff, M_eff, b[_E * BLOCK + k], b[_G * BLOCK + k],
             b[_ZN * BLOCK + k], b[_ZT * BLOCK + k], b[_MU * BLOCK + k], b[_KL * BLOCK + k],
             b[_KLM * BLOCK + k], b[_KR * BLOCK + k], hertz, tangential, b[_SX * BLOCK + k],
-            b[_SY * BLOCK + k], b[_SZ * BLOCK + k], dt)
+            b[_SY * BLOCK + k], b[_SZ * BLOCK + k], dt, walton, k2, dm)
+        if walton:
+            b[_ODM * BLOCK + k] = dm
         b[_FX * BLOCK + k] = fx
         b[_FY * BLOCK + k] = fy
         b[_FZ * BLOCK + k] = fz
@@ -383,7 +439,7 @@ def _contact_block_loop(b, m, hertz, tangential, dt):
 
 
 @njit(cache=True, error_model="numpy")
-def _contact_block(b, m, hertz, tangential, dt):
+def _contact_block(b, m, hertz, tangential, walton, dt):
     """Contact law (``contact_law``) for the m <= BLOCK contacts staged in the block buffer b.
 
     b (_N_ROWS * BLOCK,) float64: row r of contact k at b[r * BLOCK + k]; inputs are the
@@ -393,41 +449,52 @@ def _contact_block(b, m, hertz, tangential, dt):
     when all contacts have the same materials, zero spin and spring without tangential
     forces), so the loop reads every input from the buffer and has no flags of its own.
     Outputs: force on lo [N], n x Ft [N], new spring [m], overlap / smaller radius, unit
-    normal, Fn [N], R* [m], Kn [N/m].
+    normal, Fn [N], R* [m], Kn [N/m]. walton_braun (``walton``; ``hertz`` is then False) also
+    reads K2 [N/m] (row _K2) and delta_max [m] (row _DM) and writes the new delta_max (_ODM).
     error_model="numpy": no Python division checks, whose branches would stop vectorisation
     (the divisors are distances, masses and radii of touching pairs, all > 0).
     The loop is inlined once per sub-model combination with literal flags, so that each copy
     is compiled without the branches (and square roots) of the sub-models it does not use.
     """
-    if hertz:
+    if walton:
         if tangential:
-            _contact_block_loop(b, m, True, True, dt)
+            _contact_block_loop(b, m, False, True, True, dt)
         else:
-            _contact_block_loop(b, m, True, False, dt)
+            _contact_block_loop(b, m, False, False, True, dt)
+    elif hertz:
+        if tangential:
+            _contact_block_loop(b, m, True, True, False, dt)
+        else:
+            _contact_block_loop(b, m, True, False, False, dt)
     else:
         if tangential:
-            _contact_block_loop(b, m, False, True, dt)
+            _contact_block_loop(b, m, False, True, False, dt)
         else:
-            _contact_block_loop(b, m, False, False, dt)
+            _contact_block_loop(b, m, False, False, False, dt)
 
 
 # Block rows (WB_*) of contacts whose normal and overlap are known before the law runs (walls: the
 # normal comes from the wall's geometry, R* = R_i and M* = m_i).
 (WB_NX, WB_NY, WB_NZ, WB_OV, WB_R, WB_M, WB_VX, WB_VY, WB_VZ, WB_SX, WB_SY, WB_SZ,
  WB_E, WB_G, WB_ZN, WB_ZT, WB_MU, WB_KL, WB_KLM, WB_KR,
- WB_FX, WB_FY, WB_FZ, WB_TX, WB_TY, WB_TZ, WB_OSX, WB_OSY, WB_OSZ, WB_FN, WB_KN, WB_ROWS) = range(32)
+ WB_FX, WB_FY, WB_FZ, WB_TX, WB_TY, WB_TZ, WB_OSX, WB_OSY, WB_OSZ, WB_FN, WB_KN,
+ WB_DM, WB_K2, WB_ODM, WB_ROWS) = range(35)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _given_normal_block_loop(b, m, hertz, tangential, dt):
+def _given_normal_block_loop(b, m, hertz, tangential, walton, dt):
     for k in range(m):
-        fx, fy, fz, tx, ty, tz, sx, sy, sz, fn, kn = contact_law(
+        k2 = b[WB_K2 * BLOCK + k] if walton else 0.0
+        dm = b[WB_DM * BLOCK + k] if walton else 0.0
+        fx, fy, fz, tx, ty, tz, sx, sy, sz, fn, kn, dm = contact_law(
             b[WB_NX * BLOCK + k], b[WB_NY * BLOCK + k], b[WB_NZ * BLOCK + k], b[WB_OV * BLOCK + k],
             b[WB_VX * BLOCK + k], b[WB_VY * BLOCK + k], b[WB_VZ * BLOCK + k], b[WB_R * BLOCK + k],
             b[WB_M * BLOCK + k], b[WB_E * BLOCK + k], b[WB_G * BLOCK + k], b[WB_ZN * BLOCK + k],
             b[WB_ZT * BLOCK + k], b[WB_MU * BLOCK + k], b[WB_KL * BLOCK + k],
             b[WB_KLM * BLOCK + k], b[WB_KR * BLOCK + k], hertz, tangential, b[WB_SX * BLOCK + k],
-            b[WB_SY * BLOCK + k], b[WB_SZ * BLOCK + k], dt)
+            b[WB_SY * BLOCK + k], b[WB_SZ * BLOCK + k], dt, walton, k2, dm)
+        if walton:
+            b[WB_ODM * BLOCK + k] = dm
         b[WB_FX * BLOCK + k] = fx
         b[WB_FY * BLOCK + k] = fy
         b[WB_FZ * BLOCK + k] = fz
@@ -442,21 +509,28 @@ def _given_normal_block_loop(b, m, hertz, tangential, dt):
 
 
 @njit(cache=True, error_model="numpy")
-def given_normal_block(b, m, hertz, tangential, dt):
+def given_normal_block(b, m, hertz, tangential, walton, dt):
     """``contact_law`` for m <= BLOCK contacts staged in b (WB_ROWS * BLOCK,) with their unit
     normal, overlap [m], R* [m], M* [kg], relative contact velocity [m/s], spring [m] and the
-    parameter columns COEFFICIENT_COLUMNS (rows WB_E on; filled as for _contact_block). Outputs:
-    force [N], n x Ft [N], new spring [m], Fn [N], Kn [N/m]. Vectorised like _contact_block."""
-    if hertz:
+    parameter columns COEFFICIENT_COLUMNS (rows WB_E on; filled as for _contact_block), and for
+    walton_braun K2 [N/m] (WB_K2) and delta_max [m] (WB_DM). Outputs: force [N], n x Ft [N], new
+    spring [m], Fn [N], Kn [N/m], new delta_max [m] (WB_ODM, walton_braun). Vectorised like
+    _contact_block."""
+    if walton:
         if tangential:
-            _given_normal_block_loop(b, m, True, True, dt)
+            _given_normal_block_loop(b, m, False, True, True, dt)
         else:
-            _given_normal_block_loop(b, m, True, False, dt)
+            _given_normal_block_loop(b, m, False, False, True, dt)
+    elif hertz:
+        if tangential:
+            _given_normal_block_loop(b, m, True, True, False, dt)
+        else:
+            _given_normal_block_loop(b, m, True, False, False, dt)
     else:
         if tangential:
-            _given_normal_block_loop(b, m, False, True, dt)
+            _given_normal_block_loop(b, m, False, True, False, dt)
         else:
-            _given_normal_block_loop(b, m, False, False, dt)
+            _given_normal_block_loop(b, m, False, False, False, dt)
 
 
 @njit(cache=True)
@@ -473,7 +547,8 @@ def pair_forces(pair_lo, pair_hi, pos, vel, omega, radius, mass, mat, params, no
     pair_touch (n_pairs,) int8: 1 where the pair touched at the last evaluation (kept here);
     touching (n_pairs,) uint32: scratch for the indices of the touching pairs (passed in, so
     that the step allocates nothing of the list's size).
-    hist columns: 0-2 tangential spring (mindlin), then 3 for the epsd rolling spring.
+    hist columns: 0-2 tangential spring (mindlin), then 1 for delta_max (walton_braun), then 3
+    for the epsd rolling spring.
     Pairs out of contact get zero force and their springs are reset (written only when the pair
     has just come apart: the zeros of a pair that stays apart are already there).
 
@@ -484,13 +559,17 @@ def pair_forces(pair_lo, pair_hi, pos, vel, omega, radius, mass, mat, params, no
     tangential = tangential_model != TANGENTIAL_NONE
     rolling = rolling_model != ROLLING_NONE
     hertz = normal_model == NORMAL_HERTZ
+    walton = normal_model == NORMAL_WALTON_BRAUN
     n_hist = hist.shape[1]
-    roll_col = 3 if tangential else 0
+    dm_col = 3 if tangential else 0
+    roll_col = dm_col + (1 if walton else 0)
     b = np.zeros(_N_ROWS * BLOCK)      # zero spin and spring rows stay so without tangential
     # one material pair for every contact (the usual case): its parameter rows are filled once
     uniform = all_equal(mat, mat.shape[0])
     if uniform and mat.shape[0] > 0:
         fill_coefficient_rows(b, _E, params, mat[0], mat[0])
+        if walton:
+            fill_unload_row(b, _K2, params, mat[0], mat[0])
     contacts = 0
     max_ratio = 0.0
     n_touch = 0
@@ -551,12 +630,16 @@ def pair_forces(pair_lo, pair_hi, pos, vel, omega, radius, mass, mat, params, no
                 b[_SX * BLOCK + k] = hist[p, 0]
                 b[_SY * BLOCK + k] = hist[p, 1]
                 b[_SZ * BLOCK + k] = hist[p, 2]
+            if walton:
+                b[_DM * BLOCK + k] = hist[p, dm_col]
             if not uniform:
                 mi = mat[a]
                 mj = mat[c]
                 for r in range(len(COEFFICIENT_COLUMNS)):
                     b[(_E + r) * BLOCK + k] = params[mi, mj, COEFFICIENT_COLUMNS[r]]
-        _contact_block(b, m, hertz, tangential, dt)
+                if walton:
+                    b[_K2 * BLOCK + k] = params[mi, mj, P_K_UNLOAD]
+        _contact_block(b, m, hertz, tangential, walton, dt)
         for k in range(m):
             q = touching[first + k]
             pair_force[q, 0] = b[_FX * BLOCK + k]
@@ -569,6 +652,8 @@ def pair_forces(pair_lo, pair_hi, pos, vel, omega, radius, mass, mat, params, no
                 hist[q, 0] = b[_OSX * BLOCK + k]
                 hist[q, 1] = b[_OSY * BLOCK + k]
                 hist[q, 2] = b[_OSZ * BLOCK + k]
+            if walton:
+                hist[q, dm_col] = b[_ODM * BLOCK + k]
             if rolling:
                 a = pair_lo[q]
                 c = pair_hi[q]

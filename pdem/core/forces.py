@@ -8,11 +8,12 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from pdem.core.contact import (BLOCK, COEFFICIENT_COLUMNS, NORMAL_HERTZ, ROLLING_NONE,
-                             TANGENTIAL_NONE, WB_E, WB_FN, WB_FX, WB_FY, WB_FZ, WB_KN, WB_M,
-                             WB_NX, WB_NY, WB_NZ, WB_OSX, WB_OSY, WB_OSZ, WB_OV, WB_R, WB_ROWS,
-                             WB_SX, WB_SY, WB_SZ, WB_TX, WB_TY, WB_TZ, WB_VX, WB_VY, WB_VZ,
-                             all_equal, fill_coefficient_rows, given_normal_block,
+from pdem.core.contact import (BLOCK, COEFFICIENT_COLUMNS, NORMAL_HERTZ, NORMAL_WALTON_BRAUN,
+                             P_K_UNLOAD, ROLLING_NONE, TANGENTIAL_NONE, WB_DM, WB_E, WB_FN,
+                             WB_FX, WB_FY, WB_FZ, WB_K2, WB_KN, WB_M, WB_NX, WB_NY, WB_NZ,
+                             WB_ODM, WB_OSX, WB_OSY, WB_OSZ, WB_OV, WB_R, WB_ROWS, WB_SX, WB_SY,
+                             WB_SZ, WB_TX, WB_TY, WB_TZ, WB_VX, WB_VY, WB_VZ, all_equal,
+                             fill_coefficient_rows, fill_unload_row, given_normal_block,
                              rolling_torque)
 from pdem.core.walls import G_MATERIAL, wall_separation
 
@@ -100,22 +101,28 @@ def wall_forces(n_owned, wall_start, wall_index, pos, vel, omega, radius, mass, 
 
     The same contact law as between particles with R* = R_i, M* = m_i (pdem.core.walls). Listed
     walls (wall_start, wall_index: pdem.core.walls.build_wall_list); wall_hist (n_owned * n_walls, H)
-    the wall springs (or (0, 0) without history); wall_force (entries, 6): force [N] and
-    torque [N m] (-R_i n x Ft plus the rolling torque) per listed wall, zero when not touching.
+    the wall history (or (0, 0) without history; columns as pdem.core.contact.pair_forces'
+    hist: tangential spring, delta_max of walton_braun, epsd rolling spring); wall_force
+    (entries, 6): force [N] and torque [N m] (-R_i n x Ft plus the rolling torque) per listed
+    wall, zero when not touching.
     Touching contacts run through the vectorised block law (contact.kernel.given_normal_block).
     Returns (wall_contacts, max_wall_overlap_ratio).
     """
     tangential = tangential_model != TANGENTIAL_NONE
     rolling = rolling_model != ROLLING_NONE
     hertz = normal_model == NORMAL_HERTZ
+    walton = normal_model == NORMAL_WALTON_BRAUN
     n_hist = wall_hist.shape[1]
-    roll_col = 3 if tangential else 0
+    dm_col = 3 if tangential else 0
+    roll_col = dm_col + (1 if walton else 0)
     n_walls = wall_geom.shape[0]
     b = np.zeros(WB_ROWS * BLOCK)      # zero spring rows stay so without tangential forces
     # one (particle material, wall material) pair for every contact: parameter rows filled once
     uniform = all_equal(mat, n_owned) and all_equal(wall_geom[:, G_MATERIAL], n_walls)
     if uniform and n_owned > 0 and n_walls > 0:
         fill_coefficient_rows(b, WB_E, params, mat[0], int(wall_geom[0, G_MATERIAL]))
+        if walton:
+            fill_unload_row(b, WB_K2, params, mat[0], int(wall_geom[0, G_MATERIAL]))
     staged = np.empty(BLOCK, np.int64)
     rows = np.empty(BLOCK, np.int64)
     wall_contacts = 0
@@ -149,6 +156,8 @@ def wall_forces(n_owned, wall_start, wall_index, pos, vel, omega, radius, mass, 
                 b[WB_SX * BLOCK + m] = wall_hist[h, 0]
                 b[WB_SY * BLOCK + m] = wall_hist[h, 1]
                 b[WB_SZ * BLOCK + m] = wall_hist[h, 2]
+            if walton:
+                b[WB_DM * BLOCK + m] = wall_hist[h, dm_col]
             b[WB_NX * BLOCK + m] = nx
             b[WB_NY * BLOCK + m] = ny
             b[WB_NZ * BLOCK + m] = nz
@@ -162,6 +171,8 @@ def wall_forces(n_owned, wall_start, wall_index, pos, vel, omega, radius, mass, 
                 wm = int(wall_geom[w, G_MATERIAL])
                 for c in range(len(COEFFICIENT_COLUMNS)):
                     b[(WB_E + c) * BLOCK + m] = params[mat[i], wm, COEFFICIENT_COLUMNS[c]]
+                if walton:
+                    b[WB_K2 * BLOCK + m] = params[mat[i], wm, P_K_UNLOAD]
             staged[m] = kw
             rows[m] = i
             wall_contacts += 1
@@ -169,13 +180,14 @@ def wall_forces(n_owned, wall_start, wall_index, pos, vel, omega, radius, mass, 
             m += 1
             if m == BLOCK:
                 _evaluate_wall_block(b, m, staged, rows, wall_index, n_walls, omega, radius,
-                                     mass, mat, params, wall_geom, hertz, tangential, rolling,
-                                     rolling_model, dt, wall_hist, roll_col, wall_force)
+                                     mass, mat, params, wall_geom, hertz, tangential, walton,
+                                     rolling, rolling_model, dt, wall_hist, dm_col, roll_col,
+                                     wall_force)
                 m = np.int64(0)
     if m > 0:
         _evaluate_wall_block(b, m, staged, rows, wall_index, n_walls, omega, radius, mass, mat,
-                             params, wall_geom, hertz, tangential, rolling, rolling_model, dt,
-                             wall_hist, roll_col, wall_force)
+                             params, wall_geom, hertz, tangential, walton, rolling,
+                             rolling_model, dt, wall_hist, dm_col, roll_col, wall_force)
     return wall_contacts, max_ratio
 
 
@@ -183,11 +195,11 @@ def wall_forces(n_owned, wall_start, wall_index, pos, vel, omega, radius, mass, 
 # and the inlined rolling torque) once for each; a call per block of BLOCK contacts costs nothing
 @njit(cache=True)
 def _evaluate_wall_block(b, m, staged, rows, wall_index, n_walls, omega, radius, mass, mat,
-                         params, wall_geom, hertz, tangential, rolling, rolling_model, dt,
-                         wall_hist, roll_col, wall_force):
+                         params, wall_geom, hertz, tangential, walton, rolling, rolling_model,
+                         dt, wall_hist, dm_col, roll_col, wall_force):
     """Run the block law over the m staged wall contacts and write them back: forces,
-    -R_i n x Ft (+ rolling torque), springs."""
-    given_normal_block(b, m, hertz, tangential, dt)
+    -R_i n x Ft (+ rolling torque), springs, delta_max (walton_braun)."""
+    given_normal_block(b, m, hertz, tangential, walton, dt)
     for k in range(m):
         kw = staged[k]
         i = rows[k]
@@ -207,6 +219,8 @@ def _evaluate_wall_block(b, m, staged, rows, wall_index, n_walls, omega, radius,
             tx = -r * b[WB_TX * BLOCK + k]
             ty = -r * b[WB_TY * BLOCK + k]
             tz = -r * b[WB_TZ * BLOCK + k]
+        if walton:
+            wall_hist[h, dm_col] = b[WB_ODM * BLOCK + k]
         if rolling:
             wm = int(wall_geom[w, G_MATERIAL])
             mx, my, mz = rolling_torque(b[WB_NX * BLOCK + k], b[WB_NY * BLOCK + k],
