@@ -9,7 +9,12 @@ Three limits, as STAR-CCM+ and LIGGGHTS check them:
 - Hertz impact duration of an elastic head-on impact at the scene's maximum impact speed v:
   t_H = 2.87 (M*^2 / (R* E*^2 v))^(1/5) (Johnson 1985, Eq. 11.24, as used by LIGGGHTS
   ``fix check/timestep/gran``), over every particle-particle and particle-wall pair that can occur.
-  For the linear normal model it is the half period pi sqrt(M*/Kn).
+  For the linear normal model it is the half period pi sqrt(M*/Kn). For walton_braun (loading
+  stiffness K1, unloading K2 = K1 / e^2) it is the half period of the stiffer, unloading
+  spring, pi sqrt(M*/K2) = e pi sqrt(M*/K1): the contact itself lasts
+  pi/2 (sqrt(M*/K1) + sqrt(M*/K2)) (a quarter period on each branch, Walton & Braun 1986), but
+  its unloading quarter is resolved only as finely as an elastic contact of stiffness K2, and
+  velocity Verlet is stable only for dt < 2 sqrt(M*/K2) on it.
 - Geometric: the time a particle at the maximum impact speed needs to travel its own (smallest)
   radius, t_G = R_min / v. A step of dt moves it dt/t_G radii.
 
@@ -41,6 +46,13 @@ def hertz_duration(M_eff: float, R_eff: float, E_eff: float, speed: float) -> fl
 def linear_duration(M_eff: float, k: float) -> float:
     """t_c = pi sqrt(M*/k) [s]: half period of an undamped linear spring contact."""
     return math.pi * math.sqrt(M_eff / k)
+
+
+def walton_braun_duration(M_eff: float, k_load: float, restitution: float) -> float:
+    """pi sqrt(M*/K2) [s] with K2 = k_load / e^2: the shorter of walton_braun's two branch
+    durations (loading pi sqrt(M*/K1), unloading pi sqrt(M*/K2); see the module docstring)."""
+    return min(linear_duration(M_eff, k_load),
+               linear_duration(M_eff, k_load / (restitution * restitution)))
 
 
 @dataclass(frozen=True)
@@ -101,7 +113,8 @@ def compute_limits(scene, particles, linear_stiffness=None,
     """(t_Rayleigh, t_Hertz, t_geometric) [s] over every particle kind and contact pair present
     or to come (inlets, ``extra_kinds``: see :func:`particle_kinds`).
 
-    ``linear_stiffness(mat_i, mat_j, M_eff)`` gives Kn for the linear normal model."""
+    ``linear_stiffness(mat_i, mat_j, M_eff)`` gives Kn for the linear normal model (K1 for
+    walton_braun)."""
     mats = scaled_materials(scene)
     kinds = particle_kinds(scene, particles, extra_kinds)
     v = scene.simulation.max_impact_speed
@@ -113,22 +126,29 @@ def compute_limits(scene, particles, linear_stiffness=None,
     index = material_index(scene)
     t_h = math.inf
 
-    def duration(mi, mj, R_eff, M_eff):
+    def duration(mi, mj, R_eff, M_eff, it):
         if scene.contact.normal == "linear":
             return linear_duration(M_eff, linear_stiffness(mi, mj, M_eff))
+        if scene.contact.normal == "walton_braun":
+            if it is None:          # a pair that never touches
+                return math.inf
+            return walton_braun_duration(M_eff, linear_stiffness(mi, mj, M_eff), it.restitution)
         E_eff, _ = pair_moduli(mats[mi], mats[mj])
         return hertz_duration(M_eff, R_eff, E_eff, v)
 
     for a, (mi, ri) in enumerate(kinds):
         m_i = sphere_mass(mats[mi].density, ri)
         for mj, rj in kinds[a:]:
-            if tuple(sorted((mats[mi].name, mats[mj].name))) not in inter:
+            it = inter.get(tuple(sorted((mats[mi].name, mats[mj].name))))
+            if it is None:
                 continue
             m_j = sphere_mass(mats[mj].density, rj)
-            t_h = min(t_h, duration(mi, mj, effective_radius(ri, rj), effective_mass(m_i, m_j)))
+            t_h = min(t_h, duration(mi, mj, effective_radius(ri, rj), effective_mass(m_i, m_j),
+                                    it))
         for wall in scene.walls:
             mj = index[wall.material]
-            t_h = min(t_h, duration(mi, mj, ri, m_i))
+            t_h = min(t_h, duration(mi, mj, ri, m_i,
+                                    inter.get(tuple(sorted((mats[mi].name, mats[mj].name))))))
     t_g = min(r for _, r in kinds) / v
     return t_r, t_h, t_g
 

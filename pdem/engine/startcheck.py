@@ -21,8 +21,8 @@ else is set up:
 
    * its restitution is off by more than ``[stability] max_restitution_error`` (default 0.1,
      relative) from the contact model's restitution in the limit dt -> 0 (the requested e for
-     ``damping = "restitution"``; ``restitution_of_damping`` of the model's damping ratio for
-     ``"paper"``; 1 for ``"none"``), or
+     ``damping = "restitution"`` and for ``normal = "walton_braun"``; ``restitution_of_damping``
+     of the model's damping ratio for ``"paper"``; 1 for ``"none"``), or
    * it leaves with more kinetic energy than it brought, by more than ``[stability]
      max_energy_gain`` (default 1e-3) of it: a passive contact only dissipates, so any larger
      gain is energy created by the integrator (e = 0.98 on a glass wall at 2 t_Rayleigh comes back
@@ -134,8 +134,9 @@ def contact_pairs(scene) -> list:
 def model_restitution(contact, requested: float) -> float:
     """The restitution the contact model gives in the limit dt -> 0 for a requested e
     (pdem.core.damping: exact for ``"restitution"``, the clipped law's value for ``"paper"``,
-    1 for ``"none"``)."""
-    if contact.damping == "restitution":
+    1 for ``"none"``; exact for ``normal = "walton_braun"``, whose hysteresis gives e =
+    sqrt(K1 / K2) at any speed, Walton & Braun 1986)."""
+    if contact.damping == "restitution" or contact.normal == "walton_braun":
         return requested
     from pdem.core.damping import damping_ratio, restitution_of_damping
     return restitution_of_damping(damping_ratio(contact.damping, contact.normal, requested),

@@ -14,8 +14,11 @@ Layout of ``checkpoint.h5`` (layout version :data:`LAYOUT_VERSION`)::
                             position_at_build (n,3) [m]: where each particle was at the last
                             neighbour-list build (with skin, this decides when the next
                             build, and so the removal of escaped particles, happens)
-    /contacts/<name>        pair_ids (k,2) int64 (id_lo, id_hi) sorted, pair_springs (k,3) [m],
-                            wall_springs (n, n_walls, 3) [m] by particle (row order of /particles)
+    /contacts/<name>        pair_ids (k,2) int64 (id_lo, id_hi) sorted, pair_springs (k,H),
+                            wall_springs (n, n_walls, H) by particle (row order of /particles):
+                            the H floats of contact history of the contact model (tangential
+                            spring [m], walton_braun's largest overlap [m], epsd rolling spring
+                            [N m], those the model has, in that order)
                             (the group is empty for contact models without history)
     /bookkeeping/<name>     removed_ids (int64, sorted), removed_energies (float64 [J], the
                             kinetic + gravitational energy each of them carried out, same

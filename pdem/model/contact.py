@@ -2,13 +2,14 @@
 
 Sub-model kinds (``none`` is a real sub-model, id 0, where a kind can be absent):
 
-- normal: ``hertz`` | ``linear``           (pdem.core.contact)
+- normal: ``hertz`` | ``linear`` | ``walton_braun``   (pdem.core.contact)
 - damping: ``restitution`` | ``paper`` | ``none``   (pdem.core.damping)
 - tangential: ``mindlin`` | ``none``
 - rolling: ``none`` | ``constant_torque`` | ``epsd``
 
 The composite derives everything downstream from the choice: the per-pair parameter table, the
-history width (3 floats per contact for the Mindlin spring, 0 otherwise), whether angular
+history width (3 floats per contact for the Mindlin spring, 1 for walton_braun's largest
+overlap, 3 for the epsd rolling spring; 0 when none applies), whether angular
 velocity is integrated (only when some sub-model produces torque), and which particle fields
 ghosts must carry. Nothing the scene does not use is computed, stored or communicated.
 """
@@ -21,12 +22,13 @@ import numpy as np
 
 from pdem.core.materials import pair_moduli, scaled_materials, interaction_lookup
 from pdem.core import damping as damping_models
-from pdem.core.contact import (N_PARAMS, NORMAL_HERTZ, NORMAL_LINEAR, P_E_EFF, P_ETA_ROLL, P_G_EFF,
-                     P_K_LIN, P_K_LIN_PER_MASS, P_KT_KN_ROOT, P_MU, P_MU_ROLL, P_ZETA_N, P_ZETA_T,
-                     ROLLING_CONSTANT_TORQUE, ROLLING_EPSD, ROLLING_NONE, TANGENTIAL_MINDLIN,
-                     TANGENTIAL_NONE)
+from pdem.core.contact import (N_PARAMS, NORMAL_HERTZ, NORMAL_LINEAR, NORMAL_WALTON_BRAUN, P_E_EFF,
+                     P_ETA_ROLL, P_G_EFF, P_K_LIN, P_K_LIN_PER_MASS, P_K_UNLOAD, P_KT_KN_ROOT,
+                     P_MU, P_MU_ROLL, P_ZETA_N, P_ZETA_T, ROLLING_CONSTANT_TORQUE, ROLLING_EPSD,
+                     ROLLING_NONE, TANGENTIAL_MINDLIN, TANGENTIAL_NONE)
 
-NORMAL_IDS = {"hertz": NORMAL_HERTZ, "linear": NORMAL_LINEAR}
+NORMAL_IDS = {"hertz": NORMAL_HERTZ, "linear": NORMAL_LINEAR,
+              "walton_braun": NORMAL_WALTON_BRAUN}
 TANGENTIAL_IDS = {"none": TANGENTIAL_NONE, "mindlin": TANGENTIAL_MINDLIN}
 ROLLING_IDS = {"none": ROLLING_NONE, "constant_torque": ROLLING_CONSTANT_TORQUE,
                "epsd": ROLLING_EPSD}
@@ -60,9 +62,12 @@ class ContactModel:
 
     @property
     def history_width(self) -> int:
-        """Floats of contact history per contact: the Mindlin spring (3), then the epsd rolling
-        spring (3)."""
-        return (3 if self.tangential == "mindlin" else 0) + (3 if self.rolling == "epsd" else 0)
+        """Floats of contact history per contact: the Mindlin spring (3), then walton_braun's
+        largest overlap delta_max (1), then the epsd rolling spring (3) (the column order of
+        pdem.core.contact.pair_forces)."""
+        return ((3 if self.tangential == "mindlin" else 0)
+                + (1 if self.normal == "walton_braun" else 0)
+                + (3 if self.rolling == "epsd" else 0))
 
     @property
     def ghost_fields(self) -> list[str]:
@@ -78,9 +83,15 @@ class ContactModel:
         return ["position", "velocity"] + (["angular_velocity"] if self.rotation else [])
 
     def linear_stiffness(self, mi: int, mj: int, M_eff: float) -> float:
-        """Kn [N/m] of the linear normal model for a pair of materials and effective mass."""
+        """Kn [N/m] of the linear normal model for a pair of materials and effective mass
+        (walton_braun: its loading stiffness K1)."""
         row = self.params[mi, mj]
         return float(row[P_K_LIN] + row[P_K_LIN_PER_MASS] * M_eff)
+
+    def unloading_stiffness(self, mi: int, mj: int) -> float:
+        """walton_braun's unloading stiffness K2 = K1 / e^2 [N/m] of a pair of materials (0 for
+        the other normal models)."""
+        return float(self.params[mi, mj, P_K_UNLOAD])
 
     @classmethod
     def from_scene(cls, scene) -> "ContactModel":
@@ -113,6 +124,7 @@ class ContactModel:
                 row[P_ETA_ROLL] = c.rolling_damping if c.rolling == "epsd" else 0.0
                 row[P_K_LIN] = 0.0
                 row[P_K_LIN_PER_MASS] = 0.0
+                row[P_K_UNLOAD] = 0.0
                 # sqrt(Kt/Kn) of hertz + mindlin, for the tangential dashpot (kernel.contact_law)
                 row[P_KT_KN_ROOT] = math.sqrt(6.0 * G_eff / E_eff) if E_eff > 0 else 0.0
                 if c.normal == "linear":
@@ -121,6 +133,12 @@ class ContactModel:
                     else:
                         # Kn = M* (pi / t_c)^2: an elastic contact of duration t_c
                         row[P_K_LIN_PER_MASS] = (math.pi / c.collision_duration) ** 2
+                elif c.normal == "walton_braun":
+                    # Walton & Braun (1986): loading K1, unloading K2 = K1 / e^2, so that the
+                    # rebound speed is sqrt(K1 / K2) = e times the approach speed (e > 0 is
+                    # checked with the scene, pdem.scene.parse_physics)
+                    row[P_K_LIN] = c.linear_stiffness
+                    row[P_K_UNLOAD] = c.linear_stiffness / (it.restitution * it.restitution)
         return cls(c.normal, c.damping, c.tangential, c.rolling, params,
                    tuple(m.name for m in mats))
 

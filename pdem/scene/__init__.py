@@ -56,8 +56,9 @@ Sections and keys ("required" = no default; every other key may be left out):
 ``[domain]`` (required): ``lo``, ``hi``, 3-vectors [m], lo < hi on every axis. An open box:
     particles that leave it are removed and counted.
 ``[contact]`` (optional as a whole)
-    ``normal``      ``"hertz"`` | ``"linear"`` (default ``"hertz"``)
-    ``damping``     ``"restitution"`` | ``"paper"`` | ``"none"`` (default ``"restitution"``)
+    ``normal``      ``"hertz"`` | ``"linear"`` | ``"walton_braun"`` (default ``"hertz"``)
+    ``damping``     ``"restitution"`` | ``"paper"`` | ``"none"`` (default ``"restitution"``;
+                    with ``"walton_braun"`` only ``"none"``, its default there)
     ``tangential``  ``"mindlin"`` | ``"none"`` (default ``"mindlin"``)
     ``rolling``     ``"none"`` (default) | ``"constant_torque"`` (Zhou et al. 1999, model A) |
                     ``"epsd"`` (elastic-plastic spring-dashpot, Ai et al. 2011); the per-pair
@@ -67,7 +68,11 @@ Sections and keys ("required" = no default; every other key may be left out):
                     0.3, Ai et al. 2011); only with ``rolling = "epsd"``
     ``stiffness_reduction``  >= 1: E and G of every material are divided by it (default 1)
     ``linear_stiffness`` > 0 [N/m] or ``collision_duration`` > 0 [s]: with ``normal = "linear"``
-                    exactly one of the two is required; with ``"hertz"`` neither is allowed.
+                    exactly one of the two is required; with ``"hertz"`` neither is allowed;
+                    with ``"walton_braun"`` ``linear_stiffness`` (the loading stiffness K1) is
+                    required and ``collision_duration`` refused: the unloading stiffness is
+                    K1 / e^2 from each ``[[interactions]] restitution`` e, which must then be
+                    in [0.001, 1].
 ``[materials.NAME]`` (at least one): ``density`` > 0 [kg/m^3], ``youngs_modulus`` > 0 [Pa],
     ``poisson_ratio`` in [0, 0.5), all required; ``shear_modulus`` > 0 [Pa] (default
     E / (2 (1 + poisson_ratio))). Declaration order gives the material index.

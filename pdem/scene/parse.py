@@ -12,7 +12,8 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
 from pdem.scene.overrides import apply_overrides
 from pdem.scene.parse_bodies import _check_pairs, _parse_inlets, _parse_particles, _parse_walls
 from pdem.scene.parse_physics import (_parse_contact, _parse_domain, _parse_interactions,
-                                      _parse_materials, _parse_simulation)
+                                      _parse_materials, _parse_simulation,
+                                      check_walton_braun_restitution)
 from pdem.scene.parse_run import _parse_optional_sections, _parse_output
 from pdem.scene.reader import _Reader
 from pdem.scene.types import Scene, SceneError
@@ -57,6 +58,7 @@ def _parse_doc(doc: dict, text: str, source: str, name: str, overrides: tuple) -
     materials = _parse_materials(r, doc)
     names = tuple(m.name for m in materials)
     interactions = _parse_interactions(r, doc, names)
+    check_walton_braun_restitution(r, contact, interactions)
     walls = _parse_walls(r, doc, names)
     inlets = _parse_inlets(r, doc, names, domain)
     particles = _parse_particles(r, doc, names, domain, required=not inlets)

@@ -7,7 +7,8 @@ from typing import Tuple
 from pdem.scene.reader import _REQUIRED, _Reader, _fmt, _interval, _is_number, _type_name, _up_to
 from pdem.scene.types import (DAMPING_MODELS, MAX_COEFFICIENT, MAX_DENSITY, MAX_GRAVITY,
                               MAX_MODULUS, MAX_SPEED, MAX_STIFFNESS_REDUCTION, MAX_TIME,
-                              MIN_DENSITY, MIN_DT_FRACTION, MIN_MODULUS, NORMAL_MODELS,
+                              MIN_DENSITY, MIN_DT_FRACTION, MIN_MODULUS,
+                              MIN_WALTON_BRAUN_RESTITUTION, NORMAL_MODELS,
                               ROLLING_MODELS, TANGENTIAL_MODELS, ContactSettings, Domain,
                               Interaction, Material, SimulationSettings)
 
@@ -60,7 +61,9 @@ def _parse_contact(r: _Reader, doc: dict) -> ContactSettings:
     t = r.table(doc, "contact", "contact", required=False)
     r.check_keys(t, "contact", _CONTACT_KEYS)
     normal = r.choice(t, "normal", "contact.normal", NORMAL_MODELS, "hertz")
-    damping = r.choice(t, "damping", "contact.damping", DAMPING_MODELS, "restitution")
+    # walton_braun's hysteresis is its dissipation (pdem.core.contact): no dashpot by default
+    damping = r.choice(t, "damping", "contact.damping", DAMPING_MODELS,
+                       "none" if normal == "walton_braun" else "restitution")
     tangential = r.choice(t, "tangential", "contact.tangential", TANGENTIAL_MODELS, "mindlin")
     rolling = r.choice(t, "rolling", "contact.rolling", ROLLING_MODELS, "none")
     reduction = r.number(t, "stiffness_reduction", "contact.stiffness_reduction", 1.0,
@@ -74,11 +77,14 @@ def _parse_contact(r: _Reader, doc: dict) -> ContactSettings:
             given = "both are given" if k is not None else "neither is given"
             raise r.fail("contact", 'normal = "linear" needs exactly one of linear_stiffness '
                                     f"(> 0 [N/m]) or collision_duration (> 0 [s]); {given}")
+    elif normal == "walton_braun":
+        _check_walton_braun(r, t, k, damping)
     else:
-        for key in ("linear_stiffness", "collision_duration"):
+        for key, models in (("linear_stiffness", '"linear" or "walton_braun"'),
+                            ("collision_duration", '"linear"')):
             if key in t:
                 raise r.fail(f"contact.{key}",
-                             f'only allowed with normal = "linear" (normal is {_fmt(normal)})',
+                             f"only allowed with normal = {models} (normal is {_fmt(normal)})",
                              t[key])
     eta = r.number(t, "rolling_damping", "contact.rolling_damping", 0.3,
                    _interval(0.0, 1.0, True, True))
@@ -88,6 +94,40 @@ def _parse_contact(r: _Reader, doc: dict) -> ContactSettings:
     return ContactSettings(normal=normal, damping=damping, tangential=tangential,
                            rolling=rolling, stiffness_reduction=reduction,
                            linear_stiffness=k, collision_duration=tc, rolling_damping=eta)
+
+
+def _check_walton_braun(r: _Reader, t: dict, k, damping: str) -> None:
+    """The [contact] keys normal = "walton_braun" needs and refuses: linear_stiffness (the
+    loading stiffness K1) is required, collision_duration is not allowed (the contact's duration
+    follows from K1, K2 and the mass), and a dashpot would dissipate on top of the hysteresis
+    that already gives the requested restitution."""
+    if k is None:
+        raise r.fail("contact", 'normal = "walton_braun" needs linear_stiffness (> 0 [N/m]): '
+                                "the loading stiffness K1 (the unloading stiffness is K1 / e^2 "
+                                "from each interaction's restitution e)")
+    if "collision_duration" in t:
+        raise r.fail("contact.collision_duration",
+                     'not allowed with normal = "walton_braun" (give linear_stiffness, the '
+                     "loading stiffness K1)", t["collision_duration"])
+    if damping != "none":
+        raise r.fail("contact.damping", 'must be "none" with normal = "walton_braun" (its '
+                     "loading-unloading hysteresis already gives the requested restitution; a "
+                     "dashpot would dissipate on top of it)", damping)
+
+
+def check_walton_braun_restitution(r: _Reader, contact: ContactSettings,
+                                   interactions: Tuple[Interaction, ...]) -> None:
+    """With normal = "walton_braun" every interaction's restitution e sets the unloading
+    stiffness K1 / e^2: e = 0 (infinitely stiff) and e below MIN_WALTON_BRAUN_RESTITUTION are
+    refused."""
+    if contact.normal != "walton_braun":
+        return
+    for i, it in enumerate(interactions):
+        if not MIN_WALTON_BRAUN_RESTITUTION <= it.restitution <= 1.0:
+            raise r.fail(f"interactions[{i}].restitution",
+                         f'must be in [{MIN_WALTON_BRAUN_RESTITUTION:g}, 1] with normal = '
+                         '"walton_braun" (the unloading stiffness is linear_stiffness / e^2)',
+                         it.restitution)
 
 
 def _parse_materials(r: _Reader, doc: dict) -> Tuple[Material, ...]:

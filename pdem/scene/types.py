@@ -34,12 +34,12 @@ class Domain:
 
 @dataclass(frozen=True)
 class ContactSettings:
-    normal: str                  # "hertz" | "linear"
-    damping: str                 # "restitution" | "paper" | "none"
+    normal: str                  # "hertz" | "linear" | "walton_braun"
+    damping: str                 # "restitution" | "paper" | "none" (walton_braun: "none" only)
     tangential: str              # "mindlin" | "none"
     rolling: str                 # "none" | "constant_torque" | "epsd"
     stiffness_reduction: float   # E and G of every material divided by this (>= 1)
-    linear_stiffness: Optional[float] = None     # N/m, normal = "linear" only
+    linear_stiffness: Optional[float] = None     # N/m, "linear"; "walton_braun": loading K1
     collision_duration: Optional[float] = None   # s, normal = "linear" only (alternative)
     rolling_damping: float = 0.3                 # epsd dashpot damping ratio [-]
 
@@ -172,7 +172,7 @@ class Scene:
     overrides: Tuple[str, ...] = ()  # the --set KEY=VALUE items applied to the source's text
 
 
-NORMAL_MODELS = ("hertz", "linear")
+NORMAL_MODELS = ("hertz", "linear", "walton_braun")
 DAMPING_MODELS = ("restitution", "paper", "none")
 TANGENTIAL_MODELS = ("mindlin", "none")
 ROLLING_MODELS = ("none", "constant_torque", "epsd")
@@ -203,4 +203,7 @@ MAX_RANKS = 10 ** 6       # bricks along one axis of [decomposition] grid
 MAX_SEED = 2 ** 63 - 1    # stored as int64
 MAX_COEFFICIENT = 100.0   # friction, rolling friction, stability tolerances
 MAX_ENERGY_GROWTH = 1e12  # pdem.app.sweep measures unstable impacts with the monitor relaxed to it
+# smallest restitution of normal = "walton_braun": its unloading stiffness K1 / e^2 is then 1e6 K1,
+# and the time step it needs 1e-3 of the loading spring's
+MIN_WALTON_BRAUN_RESTITUTION = 1e-3
 MIN_DT_FRACTION = 1e-3     # below it a contact takes thousands of steps (see pdem.engine.startcheck)
