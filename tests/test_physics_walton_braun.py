@@ -31,8 +31,7 @@ from pdem.core.contact import (N_PARAMS, NORMAL_WALTON_BRAUN, P_E_EFF, P_G_EFF, 
                                TANGENTIAL_NONE, contact_force, pair_forces)
 from pdem.core.forces import wall_forces
 from pdem.core.neighbor import build_pair_list
-from pdem.core.walls import G_COLUMNS, G_KIND, G_MATERIAL, G_NORMAL, G_POINT, WALL_PLANE, \
-    build_wall_list
+from pdem.core.walls import G_COLUMNS, G_KIND, G_MATERIAL, G_NORMAL, WALL_PLANE, build_wall_list
 from pdem.engine.driver import run_simulation
 from pdem.engine.simulation import Simulation
 from pdem.model.contact import ContactModel
@@ -544,28 +543,38 @@ def test_fused_steps_give_the_same_bits(tmp_path):
     assert sa.particle_steps == sb.particle_steps > 0
 
 
+def _ranks_state(scene: Path, n: int, out_dir: Path) -> dict:
+    """The global state after 1500 steps on n ranks (real mpiexec, tests/mpi_scripts/run_state.py)."""
+    out = out_dir / f"state{n}.npz"
+    proc = subprocess.run([str(MPIEXEC), "-n", str(n), sys.executable,
+                           str(HERE / "mpi_scripts" / "run_state.py"), str(scene), "1500",
+                           str(out)], capture_output=True, text=True, timeout=240,
+                          env=dict(os.environ))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return dict(np.load(out))
+
+
+@pytest.fixture(scope="module")
+def serial_box(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("walton_ranks")
+    scene = box_scene(tmp)
+    return scene, _ranks_state(scene, 1, tmp)
+
+
 @pytest.mark.mpi
 @pytest.mark.skipif(not MPIEXEC.exists(), reason=f"no mpiexec next to {sys.executable}")
-def test_two_ranks_are_bit_identical_to_one(tmp_path):
-    """1 and 2 ranks (real mpiexec, tests/mpi_scripts/run_state.py): positions, velocities,
-    forces and every contact's history (tangential spring and delta_max, pairs and walls)
-    identical, while spheres cross the cut and contacts unload across it."""
-    scene = box_scene(tmp_path)
-    script = HERE / "mpi_scripts" / "run_state.py"
-    states = []
-    for n in (1, 2):
-        out = tmp_path / f"state{n}.npz"
-        proc = subprocess.run([str(MPIEXEC), "-n", str(n), sys.executable, str(script),
-                               str(scene), "1500", str(out)], capture_output=True, text=True,
-                              timeout=240, env=dict(os.environ))
-        assert proc.returncode == 0, proc.stdout + proc.stderr
-        states.append(dict(np.load(out)))
-    serial, par = states
-    assert par["size"] == 2 and par["rebuilds"] > 5
+@pytest.mark.parametrize("ranks", [2, 4])
+def test_ranks_are_bit_identical_to_one(serial_box, ranks, tmp_path):
+    """1, 2 and 4 ranks: positions, velocities, forces and every contact's history
+    (tangential spring and delta_max, pairs and walls) identical, while spheres cross the cuts
+    and contacts unload across them."""
+    scene, serial = serial_box
+    par = _ranks_state(scene, ranks, tmp_path)
+    assert par["size"] == ranks and par["rebuilds"] > 5
     assert serial["pair_springs"].shape[1] == 4 and len(serial["pair_springs"]) > 20
     for key in ("id", "position", "v", "omega", "f", "torque", "pair_ids", "pair_springs",
                 "wall_springs"):
-        assert np.array_equal(serial[key], par[key]), f"{key} differs on 2 ranks"
+        assert np.array_equal(serial[key], par[key]), f"{key} differs on {ranks} ranks"
 
 
 # ------------------------------------------------------------------------------------------
