@@ -657,3 +657,18 @@ def test_walton_braun_block_loops_compile_to_simd(loop, rows):
     assert len(re.findall(r"\bv?sqrtpd\b", asm)) >= 2, "no longer vectorised (sqrt)"
     assert len(re.findall(r"\bv?divpd\b", asm)) >= 1, "no longer vectorised (div)"
     assert len(re.findall(r"\bv?minpd\b", asm)) >= 1, "the unloading branch is not packed"
+
+
+def test_calibration_table_gives_both_stiffnesses():
+    """``pdem params``: Kn is K1 and each pair's unloading stiffness K1 / e^2 is listed."""
+    from pdem.analysis.params import calibration_table, format_table
+    text = scene_text([((0.0, 0.0, 0.01), (0.0, 0.0, 0.0)), ((0.0, 0.0, 0.02), (0.0, 0.0, 0.0))],
+                      dt=1e-7, e=0.5, e_wall=0.8, walls=plane((0, 0, 0), (0, 0, 1), "glass"))
+    scene = parse_scene(text, source="wb.toml")
+    particles = {"material": np.zeros(2, np.int32), "radius": np.full(2, R)}
+    table = calibration_table(scene, particles)
+    rows = {r["pair"]: r for r in table["pairs"]}
+    assert rows["particle-particle"]["Kn"] == K1 == rows["particle-wall"]["Kn"]
+    assert rows["particle-particle"]["Kn_unload"] == pytest.approx(K1 / 0.25, rel=1e-15)
+    assert rows["particle-wall"]["Kn_unload"] == pytest.approx(K1 / 0.64, rel=1e-15)
+    assert "alumina-glass 1.562e+06 N/m" in format_table(table)

@@ -32,7 +32,12 @@ def calibration_table(scene, particles, reference_overlap_ratio=1e-3, override_d
             kn = model.linear_stiffness(mi, mj, M_eff)
         kt = mindlin_tangential_stiffness(G_eff, R_eff, delta) if scene.contact.tangential != "none" else 0.0
         zeta = damping_models.damping_ratio(scene.contact.damping, scene.contact.normal, it.restitution)
-        return {
+        extra = {}
+        if scene.contact.normal == "walton_braun":
+            # Kn is the loading stiffness K1; the unloading one is K1 / e^2 (pdem.core.contact)
+            mj = [m.name for m in mats].index(mj_name)
+            extra["Kn_unload"] = model.unloading_stiffness(mi, mj)
+        return extra | {
             "pair": kind, "materials": [mats[mi].name, mj_name], "radius": ri,
             "E_eff": E_eff, "G_eff": G_eff, "R_eff": R_eff, "M_eff": M_eff,
             "reference_overlap": delta, "Kn": kn, "Kt": kt,
@@ -101,6 +106,10 @@ def format_table(table: dict) -> str:
             f"{r['G_eff']:10.3e} {r['R_eff']:9.3e} {r['M_eff']:9.3e} {r['reference_overlap']:9.2e} "
             f"{r['Kn']:10.3e} {r['Kt']:10.3e} {r['restitution']:5.2f} {r['damping_ratio']:7.4f} "
             f"{r['Nn']:10.3e} {r['Nt']:10.3e} {r['friction']:6.3f}")
+    if c["normal"] == "walton_braun":
+        unload = {"-".join(r["materials"]): r["Kn_unload"] for r in table["pairs"]}
+        lines.append("  walton_braun: Kn is the loading stiffness K1; the unloading one, K1 / e^2: "
+                     + ", ".join(f"{k} {v:.3e} N/m" for k, v in unload.items()))
     t = table["time_step"]
     lines += ["", "time step:",
               f"  Rayleigh limit   {t['rayleigh']:.3e} s   (dt = {t['ratios']['rayleigh']:.3f} t_R)",
