@@ -288,3 +288,18 @@ material = "glass"
     refused(stage(no_pair), "interactions", "walls[0]")
     refused(pdem("run", "--restart", tmp_path / "missing.h5", "--scene", f, "--out", tmp_path / "x"),
             "cannot start a stage")
+
+
+def test_history_columns_follow_the_kernels_layout():
+    """The stage's column map must match ContactModel.history_width's order and widths for every
+    combination of history sub-models."""
+    from itertools import product
+    from pdem.engine.stages import history_columns
+    from pdem.model.contact import ContactModel
+    for normal, tangential, rolling in product(("hertz", "walton_braun"), ("none", "mindlin"),
+                                               ("none", "epsd")):
+        cols = history_columns({"normal": normal, "tangential": tangential, "rolling": rolling})
+        width = ContactModel(normal, "none", tangential, rolling, None, ()).history_width
+        assert sum(c.stop - c.start for c in cols.values()) == width
+        order = [k for k in ("tangential", "normal", "rolling") if k in cols]
+        assert list(cols) == order and (not cols or cols[order[0]].start == 0)

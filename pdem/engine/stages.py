@@ -9,7 +9,8 @@ What carries over, by particle id:
     positions, velocities, spins, radii, masses, the forces and torques of the checkpoint's last
     step (they drive the first half kick; the stage's law acts from the first force evaluation,
     one half step later), and the contact history: the pair springs of every history sub-model
-    that both scenes use (the Mindlin tangential spring, the epsd rolling spring), and the wall
+    that both scenes use (the Mindlin tangential spring, walton_braun's largest overlap, the
+    epsd rolling spring), and the wall
     springs of the walls that are the same in both scenes (same kind, geometry and material,
     matched in order).
 What starts afresh:
@@ -36,8 +37,10 @@ class StageError(ValueError):
 
 
 #: floats of contact history per sub-model, in the order the contact kernels store them
-#: (pdem.model.contact.ContactModel.history_width)
-_HISTORY_PARTS = (("tangential", "mindlin", 3), ("rolling", "epsd", 3))
+#: (pdem.model.contact.ContactModel.history_width): the Mindlin spring, walton_braun's largest
+#: overlap, the epsd rolling spring
+_HISTORY_PARTS = (("tangential", "mindlin", 3), ("normal", "walton_braun", 1),
+                  ("rolling", "epsd", 3))
 
 
 def history_columns(contact: dict) -> dict[str, slice]:
@@ -212,7 +215,8 @@ def stage_state(ck, scene) -> tuple[dict, list[str]]:
         "last_overlap_ratio": 0.0, "last_contacts": 0, "last_wall_contacts": 0,
         "energy_reference": np.zeros(0),
     }
-    carried = ", ".join(f"{k} springs" for k in kept) or "no springs (no history sub-model in both)"
+    carried = ", ".join({"normal": "walton_braun largest overlaps"}.get(k, f"{k} springs")
+                        for k in kept) or "no springs (no history sub-model in both)"
     dropped = [k for k in old_cols if k not in new_cols]
     walls_kept = sum(1 for j in match if j >= 0)
     notes = [f"stage: {n} particles from the checkpoint (step {int(st['step'])}, t = "
