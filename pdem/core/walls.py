@@ -1,4 +1,4 @@
-"""Walls: infinite planes and finite two-sided rectangles, as flat bodies of infinite radius and mass.
+"""Walls: infinite planes, finite two-sided rectangles and finite cylinders, as bodies of infinite mass.
 
 A particle touches a wall when its centre is closer than its radius to the wall's closest point
 q: for a ``plane`` the signed distance d = (x - p) . n_w (one-sided: a particle behind the plane is
@@ -13,6 +13,23 @@ beyond any real contact; such a state is never legitimate. Starts that would cre
 refused (pdem.engine.generate: ``check_regions_in_front`` for regions, and explicit particles), and a run whose
 particle gets there (a step too coarse for its speed) is stopped by the simulation, which also
 stops a step that carries a centre across a rectangle (``rectangle_crossing``).
+
+A ``cylinder`` is the lateral surface of a finite circular cylinder: axis from ``end1`` to
+``end2`` (length L, unit axis a), radius R_c, no end caps (close a drum with planes or
+rectangles). With s = (x - end1) . a the axial coordinate and rho the distance from the axis,
+for 0 <= s <= L the wall is one-sided like a plane when ``side`` is ``inner`` (d = R_c - rho,
+normal towards the axis: a drum's inside) or ``outer`` (d = rho - R_c, normal away from the
+axis: a post's outside); ``both`` is a thin tube with both faces active (the Euclidean distance
+to the surface, as for a rectangle: a lifted cylinder with material inside and out). Beyond the
+ends every side touches the rim circle (Euclidean distance to its nearest point), so a sphere
+rolls over the rim as over a rectangle's edge. The contact treats the surface as locally flat
+(R* = R_i, as for every wall: sphere-wall contacts in LIGGGHTS and EDEM do the same); the
+curvature of a drum of radius R_c changes the Hertz stiffness of a sphere of radius R by the
+factor sqrt(R_c / (R_c - R)) (Johnson 1985, Contact Mechanics, sec. 4.2), about 3 % for
+R_c = 16 R, which the flat contact leaves out.
+
+A wall with kind ``WALL_REMOVED`` (a gate after its ``remove_at`` time,
+pdem.core.moving_walls) is nowhere: its separation is +inf.
 """
 from __future__ import annotations
 
@@ -24,6 +41,14 @@ from numba import njit
 
 WALL_PLANE = 0
 WALL_RECTANGLE = 1
+WALL_CYLINDER = 2
+WALL_REMOVED = 3      # a wall taken out of the scene (pdem.core.moving_walls): touches nothing
+
+# cylinder sides (G_SIDE)
+SIDE_INNER = 0
+SIDE_OUTER = 1
+SIDE_BOTH = 2
+CYLINDER_SIDES = {"inner": SIDE_INNER, "outer": SIDE_OUTER, "both": SIDE_BOTH}
 
 
 @dataclass
@@ -31,8 +56,11 @@ class WallSet:
     """Wall geometry as flat arrays for the kernels.
 
     kind (n_w,) int32; material (n_w,) int32; point (n_w, 3) a point of the plane / the
-    rectangle's corner [m]; normal (n_w, 3) unit normal; axis1, axis2 (n_w, 3) unit edge
-    directions (rectangles); length1, length2 (n_w,) edge lengths [m].
+    rectangle's corner / the cylinder's end1 [m]; normal (n_w, 3) unit normal (cylinder: unit
+    axis from end1 to end2); axis1, axis2 (n_w, 3) unit edge directions (rectangles; cylinder:
+    two unit vectors normal to the axis, a right-handed frame with it); length1, length2 (n_w,)
+    edge lengths [m] (cylinder: length1 its length); radius (n_w,) cylinder radius [m] (0
+    otherwise); side (n_w,) int32 cylinder side (SIDE_*).
     """
 
     kind: np.ndarray
@@ -44,6 +72,14 @@ class WallSet:
     length1: np.ndarray
     length2: np.ndarray
     names: list
+    radius: np.ndarray = None
+    side: np.ndarray = None
+
+    def __post_init__(self):
+        if self.radius is None:
+            self.radius = np.zeros(self.count)
+        if self.side is None:
+            self.side = np.zeros(self.count, np.int32)
 
     @property
     def count(self) -> int:
@@ -61,6 +97,8 @@ class WallSet:
         g[:, G_LENGTH1] = self.length1
         g[:, G_LENGTH2] = self.length2
         g[:, G_MATERIAL] = self.material
+        g[:, G_RADIUS] = self.radius
+        g[:, G_SIDE] = self.side
         return g
 
     @classmethod
@@ -74,11 +112,19 @@ class WallSet:
         axis2 = np.zeros((n, 3))
         length1 = np.zeros(n)
         length2 = np.zeros(n)
+        radius = np.zeros(n)
+        side = np.zeros(n, np.int32)
         names = []
         for w, wall in enumerate(scene.walls):
             material[w] = material_index[wall.material]
             names.append(wall.name or f"walls[{w}]")
-            if wall.kind == "plane":
+            if wall.kind == "cylinder":
+                kind[w] = WALL_CYLINDER
+                point[w], normal[w], axis1[w], axis2[w], length1[w] = cylinder_frame(
+                    wall.end1, wall.end2)
+                radius[w] = wall.radius
+                side[w] = CYLINDER_SIDES[wall.side]
+            elif wall.kind == "plane":
                 kind[w] = WALL_PLANE
                 point[w] = wall.point
                 nrm = np.asarray(wall.normal, float)
@@ -94,15 +140,24 @@ class WallSet:
                 axis2[w] = e2 / length2[w]
                 c = np.cross(e1, e2)
                 normal[w] = c / np.linalg.norm(c)
-        return cls(kind, material, point, normal, axis1, axis2, length1, length2, names)
+        return cls(kind, material, point, normal, axis1, axis2, length1, length2, names,
+                   radius, side)
 
     def as_dicts(self) -> list[dict]:
-        """Walls as plain dicts (for the wall VTU writer)."""
+        """Walls as plain dicts (for the wall VTU writer; a removed wall is ``{"kind":
+        "removed"}``, so that the list stays indexed by wall)."""
         out = []
         for w in range(self.count):
+            if self.kind[w] == WALL_REMOVED:
+                out.append({"kind": "removed", "name": self.names[w]})
+                continue
             if self.kind[w] == WALL_PLANE:
                 out.append({"kind": "plane", "point": self.point[w], "normal": self.normal[w],
                             "name": self.names[w]})
+            elif self.kind[w] == WALL_CYLINDER:
+                out.append({"kind": "cylinder", "end1": self.point[w],
+                            "end2": self.point[w] + self.length1[w] * self.normal[w],
+                            "radius": float(self.radius[w]), "name": self.names[w]})
             else:
                 out.append({"kind": "rectangle", "corner": self.point[w],
                             "edge1": self.axis1[w] * self.length1[w],
@@ -121,7 +176,66 @@ G_AXIS2 = 10       # 3 columns
 G_LENGTH1 = 13
 G_LENGTH2 = 14
 G_MATERIAL = 15
-G_COLUMNS = 16
+G_RADIUS = 16      # cylinder radius [m]
+G_SIDE = 17        # cylinder side (SIDE_*)
+G_COLUMNS = 18
+
+
+def cylinder_frame(end1, end2):
+    """(end1, unit axis a, e1, e2, length): the cylinder from end1 to end2 [m] in a
+    right-handed orthonormal frame (e1, e2, a); e1 is the fallback radial direction of a centre
+    on the axis."""
+    p = np.asarray(end1, float)
+    axis = np.asarray(end2, float) - p
+    length = float(np.linalg.norm(axis))
+    a = axis / length
+    helper = np.eye(3)[int(np.argmin(np.abs(a)))]
+    e1 = np.cross(helper, a)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(a, e1)
+    return p, a, e1, e2, length
+
+
+@njit(cache=True, inline="always")
+def cylinder_separation(rx, ry, rz, geom, w):
+    """Distance [m] and unit normal (towards the particle) from a centre at r = x - end1 to the
+    cylinder wall w (module docstring: one-sided on its lateral surface for the inner and outer
+    sides, the Euclidean distance beyond the ends and for a thin tube, side both).
+    Returns (d, nx, ny, nz)."""
+    ax = geom[w, G_NORMAL]
+    ay = geom[w, G_NORMAL + 1]
+    az = geom[w, G_NORMAL + 2]
+    length = geom[w, G_LENGTH1]
+    rc = geom[w, G_RADIUS]
+    side = geom[w, G_SIDE]
+    s = rx * ax + ry * ay + rz * az
+    px = rx - s * ax
+    py = ry - s * ay
+    pz = rz - s * az
+    rho = math.sqrt(px * px + py * py + pz * pz)
+    if rho > 0.0:
+        ux = px / rho
+        uy = py / rho
+        uz = pz / rho
+    else:      # on the axis: every radial direction is as near; take the frame's first
+        ux = geom[w, G_AXIS1]
+        uy = geom[w, G_AXIS1 + 1]
+        uz = geom[w, G_AXIS1 + 2]
+    sc = min(max(s, 0.0), length)
+    if sc == s:
+        if side == SIDE_INNER:
+            return rc - rho, -ux, -uy, -uz
+        if side == SIDE_OUTER:
+            return rho - rc, ux, uy, uz
+    # the nearest surface point: the rim circle beyond the ends, the lateral surface within
+    dr = rho - rc
+    dx = (s - sc) * ax + dr * ux
+    dy = (s - sc) * ay + dr * uy
+    dz = (s - sc) * az + dr * uz
+    d = math.sqrt(dx * dx + dy * dy + dz * dz)
+    if d > 0.0:
+        return d, dx / d, dy / d, dz / d
+    return 0.0, ux, uy, uz
 
 
 @njit(cache=True, inline="always")
@@ -130,7 +244,8 @@ def wall_separation(x, y, z, geom, w):
 
     geom: (n_walls, G_COLUMNS) packed geometry (WallSet.geometry). Returns (d, nx, ny, nz).
     Planes: signed distance along the plane normal. Rectangles: distance to the nearest point of
-    the plate, normal along the connecting line (the plate normal when the centre lies on it)."""
+    the plate, normal along the connecting line (the plate normal when the centre lies on it).
+    Cylinders: ``cylinder_separation``; removed walls: +inf."""
     rx = x - geom[w, G_POINT]
     ry = y - geom[w, G_POINT + 1]
     rz = z - geom[w, G_POINT + 2]
@@ -139,6 +254,10 @@ def wall_separation(x, y, z, geom, w):
         ny = geom[w, G_NORMAL + 1]
         nz = geom[w, G_NORMAL + 2]
         return rx * nx + ry * ny + rz * nz, nx, ny, nz
+    if geom[w, G_KIND] != WALL_RECTANGLE:
+        if geom[w, G_KIND] == WALL_CYLINDER:
+            return cylinder_separation(rx, ry, rz, geom, w)
+        return math.inf, 0.0, 0.0, 1.0          # WALL_REMOVED
     s = rx * geom[w, G_AXIS1] + ry * geom[w, G_AXIS1 + 1] + rz * geom[w, G_AXIS1 + 2]
     t = rx * geom[w, G_AXIS2] + ry * geom[w, G_AXIS2 + 1] + rz * geom[w, G_AXIS2 + 2]
     s = min(max(s, 0.0), geom[w, G_LENGTH1])
@@ -185,6 +304,30 @@ def build_wall_list(pos, radius, n_owned, geom, skin, wall_hist):
 
 # ------------------------------------------------------------------ start-up and energy geometry
 
+def cylinder_distances(wall, pos: np.ndarray) -> np.ndarray:
+    """Separations [m] (``cylinder_separation``) of the centres ``pos`` (n, 3) from the scene's
+    cylinder ``wall`` (a :class:`pdem.scene.Wall`): negative behind a one-sided surface."""
+    g = np.zeros((1, G_COLUMNS))
+    g[0, G_KIND] = WALL_CYLINDER
+    p, a, e1, e2, length = cylinder_frame(wall.end1, wall.end2)
+    g[0, G_POINT:G_POINT + 3] = p
+    g[0, G_NORMAL:G_NORMAL + 3] = a
+    g[0, G_AXIS1:G_AXIS1 + 3] = e1
+    g[0, G_AXIS2:G_AXIS2 + 3] = e2
+    g[0, G_LENGTH1] = length
+    g[0, G_RADIUS] = wall.radius
+    g[0, G_SIDE] = CYLINDER_SIDES[wall.side]
+    return _separations(np.ascontiguousarray(pos, dtype=np.float64).reshape(-1, 3), g)
+
+
+@njit(cache=True)
+def _separations(pos, geom):
+    out = np.empty(pos.shape[0])
+    for i in range(pos.shape[0]):
+        out[i] = wall_separation(pos[i, 0], pos[i, 1], pos[i, 2], geom, 0)[0]
+    return out
+
+
 def vector_text(v) -> str:
     """A 3-vector as ``[x, y, z]`` with 6 significant digits (for messages)."""
     return "[" + ", ".join(f"{float(c):.6g}" for c in v) + "]"
@@ -198,6 +341,9 @@ def describe_wall(wall, index: int) -> str:
         n = np.asarray(wall.normal, float)
         return (f"{label}, a one-sided plane through {vector_text(wall.point)} with normal "
                 f"{vector_text(n / np.linalg.norm(n))} (particles belong on the side it points to)")
+    if wall.kind == "cylinder":
+        return (f"{label}, a cylinder ({wall.side} side) from {vector_text(wall.end1)} to "
+                f"{vector_text(wall.end2)} with radius {wall.radius:.6g} m")
     return (f"{label}, a rectangle with corner {vector_text(wall.corner)}, edge1 {vector_text(wall.edge1)}, "
             f"edge2 {vector_text(wall.edge2)}")
 
@@ -258,7 +404,7 @@ def rectangle_crossing(pos, vel, n_owned, dt, geom):
     crossing: the crossing point then lies outside the plate."""
     n_walls = geom.shape[0]
     for w in range(n_walls):
-        if geom[w, G_KIND] == WALL_PLANE:
+        if geom[w, G_KIND] != WALL_RECTANGLE:
             continue
         for i in range(n_owned):
             rx = pos[i, 0] - geom[w, G_POINT]

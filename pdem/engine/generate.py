@@ -54,7 +54,7 @@ import numpy as np
 from numba import njit
 
 from pdem.scene import ParticleBlock, Scene, SceneError
-from pdem.core.walls import describe_wall, vector_text as _vec_text
+from pdem.core.walls import cylinder_distances, describe_wall, vector_text as _vec_text
 from pdem.engine.packings import load_file_blocks
 
 MAX_TRIES = 10_000             # consecutive rejected candidates before a random block gives up
@@ -251,10 +251,14 @@ def _check_walls(scene: Scene, pos: np.ndarray, rad: np.ndarray, block_of: np.nd
                  allowed: np.ndarray) -> None:
     for w, wall in enumerate(scene.walls):
         label = f"walls[{w}]" + (f" ({wall.name!r})" if wall.name else "")
+        one_sided = wall.kind == "plane" or (wall.kind == "cylinder" and wall.side != "both")
         if wall.kind == "plane":
             n = np.asarray(wall.normal, dtype=np.float64)
             dist = (pos - np.asarray(wall.point, dtype=np.float64)) @ n
             what = "signed distance from the plane"
+        elif wall.kind == "cylinder":
+            dist = cylinder_distances(wall, pos)
+            what = "signed distance from the cylinder" if one_sided else "distance from the tube"
         else:
             c = np.asarray(wall.corner, dtype=np.float64)
             e1 = np.asarray(wall.edge1, dtype=np.float64)
@@ -268,14 +272,15 @@ def _check_walls(scene: Scene, pos: np.ndarray, rad: np.ndarray, block_of: np.nd
         bad = np.flatnonzero((dist < rad) & ~(allowed & (dist >= 0.0)))
         if bad.size:
             i = int(bad[0])
-            if wall.kind == "plane" and dist[i] < 0.0:
-                # one-sided: a centre behind the plane would get an overlap above its radius
+            if one_sided and dist[i] < 0.0:
+                # one-sided: a centre behind the wall would get an overlap above its radius
                 raise SceneError(
                     f"{scene.source}: particles[{int(block_of[i])}]: particle {i} (centre "
                     f"{_fmt_vec(pos[i])}, radius {rad[i]:g}) lies behind "
                     f"{describe_wall(wall, w)}: {what} {dist[i]:.6g} m; it would start with "
                     "an overlap larger than its radius; initial particles must be on the "
-                    "particle side of every plane, at least one radius away")
+                    f"particle side of every {'plane' if wall.kind == 'plane' else 'wall'}, "
+                    "at least one radius away")
             raise SceneError(
                 f"{scene.source}: particles[{int(block_of[i])}]: particle {i} (centre "
                 f"{_fmt_vec(pos[i])}, radius {rad[i]:g}) overlaps {label}, a {wall.kind}: "

@@ -25,8 +25,11 @@ import numpy as np
 
 from pdem.io._common import Writer, atomic_replace, atomic_write_text, check_fields
 
+CYLINDER_SEGMENTS = 48     # quads around a cylinder wall in the VTU
+
 __all__ = [
     "VtuParticleWriter",
+    "cylinder_quads",
     "write_walls_vtu",
     "clip_plane_to_box",
     "rectangle_vertices",
@@ -231,6 +234,18 @@ def polygon_area(vertices) -> float:
     return 0.5 * float(np.linalg.norm(s))
 
 
+def cylinder_quads(end1, end2, radius, segments: int = CYLINDER_SEGMENTS) -> list[np.ndarray]:
+    """The lateral surface of the cylinder from ``end1`` to ``end2`` [m] with ``radius`` [m] as
+    ``segments`` quads (4, 3), each ordered so that its right-hand normal points outwards."""
+    p = np.asarray(end1, float).reshape(3)
+    axis = np.asarray(end2, float).reshape(3) - p
+    u, v = _plane_basis(axis)
+    angles = np.linspace(0.0, 2.0 * np.pi, segments + 1)
+    ring = [radius * (np.cos(a) * u + np.sin(a) * v) for a in angles]
+    return [np.array([p + ring[k], p + ring[k + 1], p + axis + ring[k + 1], p + axis + ring[k]])
+            for k in range(segments)]
+
+
 def write_walls_vtu(path: Path, walls: list[dict], domain_lo, domain_hi) -> list[np.ndarray]:
     """Write wall geometry as one VTU of polygon cells with a ``wall_index`` cell array.
 
@@ -238,16 +253,20 @@ def write_walls_vtu(path: Path, walls: list[dict], domain_lo, domain_hi) -> list
     "normal": (3,), ...}`` (clipped to the box [domain_lo, domain_hi], see
     :func:`clip_plane_to_box`) or ``{"kind": "rectangle", "corner": (3,),
     "edge1": (3,), "edge2": (3,), ...}`` (a quad); other keys such as
-    ``name``/``material`` are ignored. Coordinates in [m]. Each wall gives one
-    cell (triangle, quad or polygon); cell data: ``wall_index`` (int32, the
-    wall's position in ``walls``) and ``normal`` (float64, (3,), unit).
-    A plane that does not cut the box gives no cell (a warning is issued).
-    Returns the list of per-wall vertex arrays (k, 3) (empty for such planes).
+    ``name``/``material`` are ignored; ``{"kind": "cylinder", "end1", "end2",
+    "radius"}`` gives CYLINDER_SEGMENTS quads (:func:`cylinder_quads`) and
+    ``{"kind": "removed"}`` (a wall gone from the scene) nothing. Coordinates in
+    [m]. Each plane or rectangle gives one cell (triangle, quad or polygon); cell
+    data: ``wall_index`` (int32, the wall's position in ``walls``) and ``normal``
+    (float64, (3,), unit). A plane that does not cut the box gives no cell (a
+    warning is issued). Returns the list of per-wall vertex arrays (k, 3) (empty
+    for such planes and removed walls; a cylinder's quads stacked).
     """
     meshio = _meshio()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     polys: list[np.ndarray] = []
+    faces: list[tuple[int, np.ndarray]] = []      # (wall index, polygon) per cell
     for i, w in enumerate(walls):
         kind = w.get("kind")
         if kind == "plane":
@@ -256,16 +275,25 @@ def write_walls_vtu(path: Path, walls: list[dict], domain_lo, domain_hi) -> list
                 warnings.warn(f"plane wall {i} ({w.get('name', '')!r}) does not cut the domain box; not written")
         elif kind == "rectangle":
             poly = rectangle_vertices(w["corner"], w["edge1"], w["edge2"])
+        elif kind == "cylinder":
+            quads = cylinder_quads(w["end1"], w["end2"], w["radius"])
+            faces.extend((i, q) for q in quads)
+            polys.append(np.vstack(quads))
+            continue
+        elif kind == "removed":
+            poly = np.zeros((0, 3))
         else:
-            raise ValueError(f"wall {i}: unknown kind {kind!r} (expected 'plane' or 'rectangle')")
+            raise ValueError(f"wall {i}: unknown kind {kind!r} (expected 'plane', 'rectangle', "
+                             "'cylinder' or 'removed')")
         polys.append(poly)
+        faces.append((i, poly))
 
     points: list[np.ndarray] = []
     cells = []
     wall_index = []
     normals = []
     offset = 0
-    for i, poly in enumerate(polys):
+    for i, poly in faces:
         k = len(poly)
         if k == 0:
             continue
@@ -290,3 +318,4 @@ def write_walls_vtu(path: Path, walls: list[dict], domain_lo, domain_hi) -> list
     mesh = meshio.Mesh(pts, cells, cell_data={"wall_index": wall_index, "normal": normals} if cells else {})
     _atomic_meshio_write(path, mesh)
     return polys
+

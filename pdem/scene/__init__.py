@@ -77,11 +77,14 @@ Sections and keys ("required" = no default; every other key may be left out):
     material with itself, unless the scene holds a single particle of it) and each (particle
     material, wall material) pair. Entries for pairs that cannot touch are allowed; a pair listed
     twice is an error.
-``[[walls]]`` (optional): ``kind`` = ``"plane"`` | ``"rectangle"``, ``material`` (required),
+``[[walls]]`` (optional): ``kind`` = ``"plane"`` | ``"rectangle"`` | ``"cylinder"``, ``material`` (required),
     ``name`` (default "").
     plane: ``point`` (required), ``normal`` (required, non-zero, stored normalised, pointing to
     the particle side). rectangle (a finite two-sided plate): ``corner``, ``edge1``, ``edge2``
-    (required; edges non-zero and perpendicular to within 1e-9 relative).
+    (required; edges non-zero and perpendicular to within 1e-9 relative). cylinder (the
+    lateral surface of a finite cylinder, pdem.core.walls): ``end1``, ``end2`` (required, the
+    centres of the end circles, distinct), ``radius`` (required, [1e-7, 1e6] m), ``side`` =
+    ``"inner"`` (default) | ``"outer"`` | ``"both"``.
 ``[[particles]]`` (at least one block, or none when the scene has an ``[[inlets]]`` entry),
     ``material`` and ``radius`` > 0 [m] required, then either
     explicit: ``positions`` = list of 3-vectors (centres strictly inside the domain), optional

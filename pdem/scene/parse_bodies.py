@@ -8,6 +8,7 @@ from typing import Tuple
 
 from pdem.scene.reader import _SEED, _Reader, _count, _fmt, _interval
 from pdem.scene.parse_files import parse_file_block
+from pdem.scene.parse_walls import CYLINDER_KEYS, parse_cylinder
 from pdem.scene.types import (ARRANGEMENTS, MAX_COUNT, MAX_LENGTH, MAX_SPEED, MAX_SPIN,
                               MAX_TIME, MIN_RADIUS, OVERLAP_POLICIES, WALL_KINDS, Domain, Inlet,
                               Interaction, ParticleBlock, Vec3, Wall)
@@ -46,11 +47,14 @@ def _parse_walls(r: _Reader, doc: dict, names: Tuple[str, ...]) -> Tuple[Wall, .
     for i, t in enumerate(entries):
         path = f"walls[{i}]"
         kind = r.choice(t, "kind", f"{path}.kind", WALL_KINDS)
-        r.check_keys(t, path, _PLANE_KEYS if kind == "plane" else _RECTANGLE_KEYS,
+        keys = {"plane": _PLANE_KEYS, "rectangle": _RECTANGLE_KEYS, "cylinder": CYLINDER_KEYS}
+        r.check_keys(t, path, keys[kind],
                      what=f'a [[walls]] table of kind = "{kind}"')
         material = _material_ref(r, t, f"{path}.material", names)
         name = r.string(t, "name", f"{path}.name", "")
-        if kind == "plane":
+        if kind == "cylinder":
+            out.append(parse_cylinder(r, t, path, material, name))
+        elif kind == "plane":
             point = r.vec3(t, "point", f"{path}.point")
             normal = r.vec3(t, "normal", f"{path}.normal")
             length = _norm(normal)

@@ -63,7 +63,7 @@ class Interaction:
 
 @dataclass(frozen=True)
 class Wall:
-    kind: str                    # "plane" | "rectangle"
+    kind: str                    # "plane" | "rectangle" | "cylinder"
     material: str
     point: Vec3 = (0.0, 0.0, 0.0)    # plane: a point on it
     normal: Vec3 = (0.0, 0.0, 1.0)   # plane: unit normal pointing to the particle side
@@ -71,6 +71,10 @@ class Wall:
     edge1: Vec3 = (0.0, 0.0, 0.0)    # rectangle: first edge vector from corner [m]
     edge2: Vec3 = (0.0, 0.0, 0.0)    # rectangle: second edge vector, perpendicular to edge1
     name: str = ""
+    end1: Vec3 = (0.0, 0.0, 0.0)     # cylinder: centre of one end circle [m]
+    end2: Vec3 = (0.0, 0.0, 0.0)     # cylinder: centre of the other end circle [m]
+    radius: float = 0.0              # cylinder: radius [m]
+    side: str = "inner"              # cylinder: "inner" | "outer" | "both"
 
 
 @dataclass(frozen=True)
@@ -176,7 +180,8 @@ NORMAL_MODELS = ("hertz", "linear")
 DAMPING_MODELS = ("restitution", "paper", "none")
 TANGENTIAL_MODELS = ("mindlin", "none")
 ROLLING_MODELS = ("none", "constant_torque", "epsd")
-WALL_KINDS = ("plane", "rectangle")
+WALL_KINDS = ("plane", "rectangle", "cylinder")
+CYLINDER_SIDES = ("inner", "outer", "both")
 ARRANGEMENTS = ("random", "lattice")
 PACKING_FORMATS = ("lammps-data", "csv", "pdem")
 OVERLAP_POLICIES = ("error", "allow")
