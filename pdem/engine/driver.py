@@ -56,7 +56,8 @@ def run_simulation(sim: Simulation, n_steps: int, out_dir: Path | None, *, log=p
                    checkpoints: bool = True, handle_signals: bool = True,
                    on_row=None) -> RunSummary:
     """Advance ``sim`` by ``n_steps`` steps, writing diagnostics.csv, particle frames,
-    walls.vtu and checkpoint.h5 to ``out_dir`` (rank 0 writes; every rank must call this).
+    walls.vtu (and, when walls move, walls_<step>.vtu per frame with walls.pvd) and
+    checkpoint.h5 to ``out_dir`` (rank 0 writes; every rank must call this).
 
     Frames (formats ``output.formats``: XDMF 3 + HDF5 and/or VTU + PVD, gathered to rank 0,
     no ghosts, sorted by id) at the first step, every ``output.interval`` and at the end; a
@@ -75,7 +76,8 @@ def run_simulation(sim: Simulation, n_steps: int, out_dir: Path | None, *, log=p
     ``on_row(row)``, if given, is called on every rank with each diagnostics row (the same row
     everywhere), after it is logged and the energy checked: a caller's hook for what happens
     between rows (``scripts/bench`` times the phases of a scene with it)."""
-    from pdem.io import DiagnosticsLog, VtuParticleWriter, XdmfParticleWriter, write_walls_vtu
+    from pdem.io import (DiagnosticsLog, VtuParticleWriter, VtuWallWriter, XdmfParticleWriter,
+                         write_walls_vtu)
 
     scene = sim.scene
     root = sim.rank == 0
@@ -91,6 +93,7 @@ def run_simulation(sim: Simulation, n_steps: int, out_dir: Path | None, *, log=p
     start_step = sim.step
     end_step = start_step + n_steps
     writers = []
+    wall_writer = None    # moving walls: their geometry in every frame
     log_csv = None
     if root and out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -104,6 +107,8 @@ def run_simulation(sim: Simulation, n_steps: int, out_dir: Path | None, *, log=p
             walls = sim.walls.as_dicts()
             if walls:
                 write_walls_vtu(out_dir / "walls.vtu", walls, scene.domain.lo, scene.domain.hi)
+            if sim.wall_motion is not None:
+                wall_writer = VtuWallWriter(out_dir, scene.domain.lo, scene.domain.hi, cut)
     ckpt_path = out_dir / "checkpoint.h5" if (out_dir is not None and checkpoints) else None
     ckpt_text = source_text(scene) if ckpt_path is not None and root else ""
     t_start = time.perf_counter()
@@ -127,6 +132,8 @@ def run_simulation(sim: Simulation, n_steps: int, out_dir: Path | None, *, log=p
         if data is not None:
             for w in writers:
                 w.write_frame(sim.step, sim.time, data)
+        if wall_writer is not None:
+            wall_writer.write_walls(sim.step, sim.time, sim.walls.as_dicts())
         sim.timers["output"] += time.perf_counter() - t0
 
     def checkpoint():

@@ -84,7 +84,8 @@ class Monitor:
 
         Quantities (J), summed over all particles: E = kinetic (translation + rotation) +
         gravitational (-m x . g) energy of the particles present, plus what removed particles
-        carried out, minus what inserted particles brought in (``removed_energy``). The
+        carried out, minus what inserted particles brought in and the work moving walls did on
+        the particles (``removed_energy``; pdem.core.moving_walls). The
         releasable energy of a particle is its kinetic energy plus m |g| (h - h_min), h its
         height along -g and h_min the lowest level its centre can reach (``lowest_level``: the
         domain bottom or the floor planes plus its radius), i.e. what it could still turn into

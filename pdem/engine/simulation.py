@@ -24,6 +24,7 @@ owns a new particle; the app builds the communicator). pdem never imports mpi4py
 """
 from __future__ import annotations
 
+import copy
 import math
 import time
 
@@ -42,6 +43,7 @@ from pdem.engine.stepping import advance_up_to
 from pdem.core.integrate import kick, kick_drift
 from pdem.core.neighbor import (build_adjacency, build_pair_list, count_history_per_particle,
                                 locality_order, restore_history, store_history)
+from pdem.core.moving_walls import WallMotion, moving_wall_forces
 from pdem.core.walls import build_wall_list
 from pdem.model import Model
 
@@ -84,6 +86,10 @@ class Simulation:
         self.mat_index = model.mat_index
         self.walls = model.walls
         self.wall_geometry = self.walls.geometry
+        # moving walls (pdem.core.moving_walls) or None; their WallSet is this run's own copy
+        self.wall_motion = WallMotion.of_scene(scene, self.walls)
+        if self.wall_motion is not None:
+            self.walls = copy.deepcopy(self.walls)
         self.gravity = model.gravity
         self.rotation = model.rotation
         self.with_history = model.with_history
@@ -125,8 +131,10 @@ class Simulation:
         self._rectangles = model.has_rectangles
         self._cross_every_step = self._rectangles and (
             0.5 * self.skin >= 2.0 * r_min * (1.0 - scene.stability.max_overlap_ratio))
-        # one rank has no ghosts, so its quiet steps need no Python (pdem.core.steps)
-        self._fused = fused_steps and self.comm.size == 1 and not self._cross_every_step
+        # one rank has no ghosts, so its quiet steps need no Python (pdem.core.steps); moving
+        # walls are moved in Python every step, so they take the step-by-step path
+        self._fused = (fused_steps and self.comm.size == 1 and not self._cross_every_step
+                       and self.wall_motion is None)
         self._no_batch_until = -1
         self.particle_steps = 0   # owned particles summed over this rank's steps (after each)
 
@@ -194,9 +202,11 @@ class Simulation:
         owned = self._sort_for_locality(owned)
         self._install(owned, initial=True, build_position=owned.pop("position_at_build", None))
         if restart is None:
+            self._move_walls(0.0)
             self._compute_forces()
         else:
             restore_bookkeeping(self, restart)
+            self._move_walls(self.time)
 
     def _install(self, owned: dict, initial: bool = False, build_position=None) -> None:
         """Make ``owned`` the owned rows, build ghosts, the pair list and restore springs.
@@ -252,7 +262,8 @@ class Simulation:
             self.pair_hist = np.zeros((0, 0))  # no history: zero columns, so no kernel writes
             self.wall_hist_flat = np.zeros((0, 0))
         self.pos_at_build = local["position"][:n_owned].copy()
-        self.wall_start, self.wall_index = build_wall_list(
+        build = build_wall_list if self.wall_motion is None else self.wall_motion.wall_list
+        self.wall_start, self.wall_index = build(
             local["position"], local["radius"], n_owned, self.wall_geometry, self.skin,
             self.wall_hist_flat)
         if current is not None:
@@ -351,11 +362,15 @@ class Simulation:
                                       self.pair_force, self.pair_torque, self.pair_roll,
                                       self.pair_touch, self.pair_scratch, self.n_owned)
         t1 = time.perf_counter()
-        wall_contacts, wratio = wall_forces(
-            self.n_owned, self.wall_start, self.wall_index, loc["position"], loc["velocity"],
-            self._omega, loc["radius"], loc["mass"], loc["material"], self.params,
-            self.contact.normal_id, self.contact.tangential_id, self.contact.rolling_id, self.dt,
-            self.wall_geometry, self.wall_hist_flat, self.wall_force)
+        args = (self.n_owned, self.wall_start, self.wall_index, loc["position"], loc["velocity"],
+                self._omega, loc["radius"], loc["mass"], loc["material"], self.params,
+                self.contact.normal_id, self.contact.tangential_id, self.contact.rolling_id,
+                self.dt, self.wall_geometry, self.wall_hist_flat, self.wall_force)
+        if self.wall_motion is None:
+            wall_contacts, wratio = wall_forces(*args)
+        else:   # the walls' work over the step is booked like inserted energy (Monitor)
+            wall_contacts, wratio, power = moving_wall_forces(*args, self.wall_motion.table)
+            self.removed_energy -= power * self.dt
         t2 = time.perf_counter()
         accumulate_forces(
             self.n_owned, self.adj_start, self.adj_pair, self.adj_mid, self.pair_force,
@@ -380,6 +395,11 @@ class Simulation:
                 {"position": loc["position"][:n], "velocity": loc["velocity"][:n],
                  "radius": loc["radius"][:n], "gid": loc["gid"][:n]}, np.arange(n))
 
+    def _move_walls(self, t: float) -> None:
+        """Moving walls to time t [s] (pdem.core.moving_walls.WallMotion.update)."""
+        if self.wall_motion is not None:
+            self.wall_motion.update(self.wall_geometry, self.walls, t, self.dt)
+
     def advance(self) -> None:
         """One velocity-Verlet step."""
         t0 = time.perf_counter()
@@ -399,6 +419,7 @@ class Simulation:
         """The step after its kick-drift (``worst``: its largest squared displacement): checks,
         rebuild or ghost refresh, forces, second kick."""
         t1 = time.perf_counter()
+        self._move_walls((self.step + 1) * self.dt)
         flags = self._flags_out
         send = self._flags_in
         send[0] = worst

@@ -29,6 +29,7 @@ CYLINDER_SEGMENTS = 48     # quads around a cylinder wall in the VTU
 
 __all__ = [
     "VtuParticleWriter",
+    "VtuWallWriter",
     "cylinder_quads",
     "write_walls_vtu",
     "clip_plane_to_box",
@@ -319,3 +320,22 @@ def write_walls_vtu(path: Path, walls: list[dict], domain_lo, domain_hi) -> list
     _atomic_meshio_write(path, mesh)
     return polys
 
+
+class VtuWallWriter(VtuParticleWriter):
+    """Moving walls per frame: ``walls_<step:06d>.vtu`` (:func:`write_walls_vtu`) and a
+    ``walls.pvd`` time index, with the restart behaviour of :class:`VtuParticleWriter`."""
+
+    def __init__(self, out_dir: Path, domain_lo, domain_hi, append_after_time: float | None = None):
+        super().__init__(out_dir, "walls", append_after_time)
+        self.domain_lo = domain_lo
+        self.domain_hi = domain_hi
+
+    def write_walls(self, step: int, time: float, walls: list[dict]) -> None:
+        """Write the walls at ``step``, ``time`` [s] (dicts as :func:`write_walls_vtu` takes)."""
+        path = self.frame_path(step)
+        with warnings.catch_warnings():   # a plane leaving the box is no news in every frame
+            warnings.simplefilter("ignore")
+            write_walls_vtu(path, walls, self.domain_lo, self.domain_hi)
+        self._entries = [e for e in self._entries if e[1] != path.name]
+        self._entries.append((float(time), path.name))
+        self._write_index()

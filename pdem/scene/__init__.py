@@ -85,6 +85,10 @@ Sections and keys ("required" = no default; every other key may be left out):
     lateral surface of a finite cylinder, pdem.core.walls): ``end1``, ``end2`` (required, the
     centres of the end circles, distinct), ``radius`` (required, [1e-7, 1e6] m), ``side`` =
     ``"inner"`` (default) | ``"outer"`` | ``"both"``.
+    Any wall may move (pdem.core.moving_walls): ``motion = { velocity = [...] (required, m/s),
+    start = t0 (default 0), stop = t1 (default never, > start) }``, ``rotation = { omega =
+    [...] (required, non-zero, rad/s), point = [...] (required, m), start, stop }``, and
+    ``remove_at`` = T > 0 [s] (the wall is gone from T on).
 ``[[particles]]`` (at least one block, or none when the scene has an ``[[inlets]]`` entry),
     ``material`` and ``radius`` > 0 [m] required, then either
     explicit: ``positions`` = list of 3-vectors (centres strictly inside the domain), optional

@@ -4,11 +4,12 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Tuple
 
 from pdem.scene.reader import _SEED, _Reader, _count, _fmt, _interval
 from pdem.scene.parse_files import parse_file_block
-from pdem.scene.parse_walls import CYLINDER_KEYS, parse_cylinder
+from pdem.scene.parse_walls import CYLINDER_KEYS, MOTION_KEYS, parse_cylinder, parse_motion
 from pdem.scene.types import (ARRANGEMENTS, MAX_COUNT, MAX_LENGTH, MAX_SPEED, MAX_SPIN,
                               MAX_TIME, MIN_RADIUS, OVERLAP_POLICIES, WALL_KINDS, Domain, Inlet,
                               Interaction, ParticleBlock, Vec3, Wall)
@@ -48,7 +49,7 @@ def _parse_walls(r: _Reader, doc: dict, names: Tuple[str, ...]) -> Tuple[Wall, .
         path = f"walls[{i}]"
         kind = r.choice(t, "kind", f"{path}.kind", WALL_KINDS)
         keys = {"plane": _PLANE_KEYS, "rectangle": _RECTANGLE_KEYS, "cylinder": CYLINDER_KEYS}
-        r.check_keys(t, path, keys[kind],
+        r.check_keys(t, path, keys[kind] + MOTION_KEYS,
                      what=f'a [[walls]] table of kind = "{kind}"')
         material = _material_ref(r, t, f"{path}.material", names)
         name = r.string(t, "name", f"{path}.name", "")
@@ -77,6 +78,9 @@ def _parse_walls(r: _Reader, doc: dict, names: Tuple[str, ...]) -> Tuple[Wall, .
                              f"{_PERPENDICULAR_TOL:g})", t["edge2"])
             out.append(Wall(kind=kind, material=material, corner=corner, edge1=e1, edge2=e2,
                             name=name))
+        motion = parse_motion(r, t, path)
+        if motion:
+            out[-1] = replace(out[-1], **motion)
     return tuple(out)
 
 

@@ -62,6 +62,26 @@ class Interaction:
 
 
 @dataclass(frozen=True)
+class WallTranslation:
+    """``motion = { velocity, start, stop }`` of a wall: it moves at ``velocity`` [m/s] from
+    ``start`` to ``stop`` [s] (None: for ever), and rests before and after."""
+    velocity: Vec3
+    start: float = 0.0
+    stop: Optional[float] = None
+
+
+@dataclass(frozen=True)
+class WallRotation:
+    """``rotation = { omega, point, start, stop }`` of a wall: it turns at the angular velocity
+    ``omega`` [rad/s] about the axis along omega through ``point`` [m] (carried along by the
+    wall's translation) from ``start`` to ``stop`` [s] (None: for ever)."""
+    omega: Vec3
+    point: Vec3
+    start: float = 0.0
+    stop: Optional[float] = None
+
+
+@dataclass(frozen=True)
 class Wall:
     kind: str                    # "plane" | "rectangle" | "cylinder"
     material: str
@@ -75,6 +95,14 @@ class Wall:
     end2: Vec3 = (0.0, 0.0, 0.0)     # cylinder: centre of the other end circle [m]
     radius: float = 0.0              # cylinder: radius [m]
     side: str = "inner"              # cylinder: "inner" | "outer" | "both"
+    motion: Optional[WallTranslation] = None
+    rotation: Optional[WallRotation] = None
+    remove_at: Optional[float] = None    # [s]: the wall is gone from this time on (a gate)
+
+    @property
+    def moves(self) -> bool:
+        """Whether the wall has a prescribed motion, rotation or removal time."""
+        return self.motion is not None or self.rotation is not None or self.remove_at is not None
 
 
 @dataclass(frozen=True)

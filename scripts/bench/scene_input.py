@@ -74,6 +74,9 @@ def unsupported_features(scene) -> list[str]:
     for w in scene.walls:
         if w.kind not in ("plane", "rectangle"):
             bad.append(f"wall {w.name or '?'!r} of kind {w.kind!r}")
+        elif w.moves:
+            bad.append(f"wall {w.name or '?'!r} with a motion, rotation or remove_at (moving "
+                       "walls are not written)")
     return bad
 
 
