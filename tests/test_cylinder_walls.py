@@ -218,3 +218,36 @@ def test_cylinder_is_written_to_the_walls_vtu(tmp_path):
     centres = np.array([pts[c].mean(axis=0) for block in mesh.cells for c in block.data])
     radial = centres - np.array([0.0, 0.0, AXIS_Z]) * [1, 0, 1] - centres * [0, 1, 0]
     assert np.all(np.einsum("ij,ij->i", normals, radial) > 0)    # outwards
+
+
+def _tube_jump(z0):
+    """A 3 mm sphere at 1000 m/s crossing (or passing beyond the end of) a thin vertical tube
+    of radius 2 cm, 0 <= z <= 0.04, in one step of 8 us: 4 mm clear of it before and after."""
+    walls = """[[walls]]
+name = "tube"
+kind = "cylinder"
+end1 = [0.0, 0.0, 0.0]
+end2 = [0.0, 0.0, 0.04]
+radius = 0.02
+side = "both"
+material = "steel"
+"""
+    text = scene_text(walls, sphere_block(0.003, (0.016, 0.0, z0), (1000.0, 0.0, 0.0)),
+                      gravity=(0.0, 0.0, 0.0), dt=8e-6, lo=(-0.05, -0.05, -0.05),
+                      hi=(0.05, 0.05, 0.1))
+    return Simulation(parse_scene(text), force=True, check_impacts=False)
+
+
+def test_a_step_across_a_thin_tube_stops_the_run():
+    from pdem.engine.monitor import InstabilityError
+    sim = _tube_jump(0.02)
+    with pytest.raises(InstabilityError) as err:
+        run_simulation(sim, 5, None, log=lambda m: None, write_frames=False)
+    assert ("has gone through walls[0] ('tube'), a cylinder (both side)" in str(err.value)
+            and "crossed the tube's wall from one face to the other" in str(err.value))
+
+
+def test_a_step_beyond_a_thin_tube_s_end_is_no_crossing():
+    sim = _tube_jump(0.05)
+    run_simulation(sim, 3, None, log=lambda m: None, write_frames=False)
+    assert sim.local["velocity"][0, 0] == 1000.0 and sim.local["position"][0, 0] > 0.03

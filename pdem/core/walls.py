@@ -425,3 +425,50 @@ def rectangle_crossing(pos, vel, n_owned, dt, geom):
             if 0.0 <= u <= geom[w, G_LENGTH1] and 0.0 <= v <= geom[w, G_LENGTH2]:
                 return i, w
     return -1, -1
+
+
+@njit(cache=True)
+def tube_crossing(pos, vel, n_owned, dt, geom):
+    """The first owned row whose last step, the segment from pos - dt vel to pos, crosses a
+    thin tube (a cylinder wall with side both) within its length, and that wall: (row, wall),
+    or (-1, -1); ``rectangle_crossing``'s test for tubes.
+
+    With p(f) the centre's component normal to the axis (relative to end1) at the fraction f of
+    the step, |p(f)|^2 - R_c^2 = A f^2 + B f + C (A = |dp|^2, B = 2 p0 . dp, C = |p0|^2 -
+    R_c^2) changes sign across the tube; the step crosses it where that root f in (0, 1) has
+    its axial coordinate within [0, L]. A chord that enters and leaves within one step (both
+    ends on the same side) is not seen: it needs a step longer than the tube is thick by far."""
+    n_walls = geom.shape[0]
+    for w in range(n_walls):
+        if geom[w, G_KIND] != WALL_CYLINDER or geom[w, G_SIDE] != SIDE_BOTH:
+            continue
+        ax = geom[w, G_NORMAL]
+        ay = geom[w, G_NORMAL + 1]
+        az = geom[w, G_NORMAL + 2]
+        rc = geom[w, G_RADIUS]
+        length = geom[w, G_LENGTH1]
+        for i in range(n_owned):
+            x1 = pos[i, 0] - geom[w, G_POINT]
+            y1 = pos[i, 1] - geom[w, G_POINT + 1]
+            z1 = pos[i, 2] - geom[w, G_POINT + 2]
+            x0 = x1 - dt * vel[i, 0]
+            y0 = y1 - dt * vel[i, 1]
+            z0 = z1 - dt * vel[i, 2]
+            s0 = x0 * ax + y0 * ay + z0 * az
+            s1 = x1 * ax + y1 * ay + z1 * az
+            px, py, pz = x0 - s0 * ax, y0 - s0 * ay, z0 - s0 * az
+            qx, qy, qz = x1 - s1 * ax, y1 - s1 * ay, z1 - s1 * az
+            c = px * px + py * py + pz * pz - rc * rc
+            e = qx * qx + qy * qy + qz * qz - rc * rc
+            if not ((c > 0.0 and e < 0.0) or (c < 0.0 and e > 0.0)):
+                continue
+            dx, dy, dz = qx - px, qy - py, qz - pz
+            a = dx * dx + dy * dy + dz * dz
+            b = 2.0 * (px * dx + py * dy + pz * dz)
+            # the one root in (0, 1): g(0) = c and g(1) = e differ in sign
+            root = math.sqrt(max(b * b - 4.0 * a * c, 0.0))
+            f = (-b + root) / (2.0 * a) if c < 0.0 else (-b - root) / (2.0 * a)
+            s = s0 + f * (s1 - s0)
+            if 0.0 <= s <= length:
+                return i, w
+    return -1, -1

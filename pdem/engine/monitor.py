@@ -11,7 +11,8 @@ import math
 
 import numpy as np
 
-from pdem.core.walls import WALL_PLANE, describe_wall, lowest_centre_level, rectangle_crossing
+from pdem.core.walls import (WALL_CYLINDER, WALL_PLANE, describe_wall, lowest_centre_level,
+                             rectangle_crossing, tube_crossing)
 
 __all__ = ["InstabilityError", "Monitor"]
 
@@ -177,11 +178,14 @@ class Monitor:
     def note_rectangle_crossing(self, local: dict, n_owned: int, dt: float,
                                 wall_geometry: np.ndarray) -> None:
         """Local: record (for the next reduction) an owned particle whose last step crossed a
-        rectangle wall (pdem.core.walls.rectangle_crossing)."""
+        rectangle wall or a thin tube (pdem.core.walls.rectangle_crossing, tube_crossing)."""
         if self.pending_tunnel is not None:
             return
         i, w = rectangle_crossing(local["position"], local["velocity"], n_owned, dt,
                                   wall_geometry)
+        if i < 0:
+            i, w = tube_crossing(local["position"], local["velocity"], n_owned, dt,
+                                 wall_geometry)
         if i >= 0:
             self.pending_tunnel = {
                 "ratio": math.inf, "id": int(local["gid"][i]), "wall": int(w), "depth": 0.0,
@@ -203,6 +207,8 @@ class Monitor:
         if self.walls.kind[t["wall"]] == WALL_PLANE:
             where = (f"its centre is {t['depth']:.3g} m ({t['ratio']:.2f} radii) behind the plane"
                      + ("; it then left the domain and was removed" if t["removed"] else ""))
+        elif self.walls.kind[t["wall"]] == WALL_CYLINDER:
+            where = "in one step its centre crossed the tube's wall from one face to the other"
         else:
             where = "in one step its centre crossed the plate from one face to the other"
         if per_step > 0.2 * r:

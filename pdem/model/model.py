@@ -19,7 +19,7 @@ from decomposition import choose_grid
 
 from pdem.core.materials import material_index
 from pdem.core.timestep import TimeStepReport, choose_time_step, compute_limits
-from pdem.core.walls import WALL_RECTANGLE, WallSet
+from pdem.core.walls import SIDE_BOTH, WALL_CYLINDER, WALL_RECTANGLE, WallSet
 from pdem.model.contact import ContactModel
 from pdem.scene import Scene, SceneError
 
@@ -111,8 +111,10 @@ class Model:
 
     @property
     def has_rectangles(self) -> bool:
-        """Whether any wall is a rectangle (two-sided plate)."""
-        return bool(np.any(self.walls.kind == WALL_RECTANGLE))
+        """Whether any wall is two-sided and thin, so that a step can carry a centre across it
+        unseen: a rectangle (plate) or a cylinder with side "both" (tube)."""
+        tube = (self.walls.kind == WALL_CYLINDER) & (self.walls.side == SIDE_BOTH)
+        return bool(np.any(self.walls.kind == WALL_RECTANGLE) or np.any(tube))
 
     def time_step(self, particles: dict, dt: float | None = None) -> TimeStepReport:
         """The time step and its limits for ``particles`` (arrays ``material``, ``radius``) and
