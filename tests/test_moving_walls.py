@@ -293,3 +293,37 @@ def test_the_liggghts_writer_refuses_moving_walls_and_cylinders():
                     "written)"]
     drum = scene_input.unsupported_features(parse_scene(_drum_scene()))
     assert "wall 'drum' of kind 'cylinder'" in drum
+
+
+def test_wall_motion_moves_and_turns_a_cylinder():
+    """WallMotion.update against the kinematics: a cylinder translated by v (t - start) and
+    turned about an axis normal to its own (a quarter turn, then a half-turn at the stop), the
+    surface velocity V + W x (q - p - D) in the table."""
+    from pdem.core.moving_walls import M_OMEGA, M_POINT, M_VELOCITY, WallMotion
+    from pdem.model import Model
+    walls = """[[walls]]
+kind = "cylinder"
+end1 = [0.01, 0.0, 0.05]
+end2 = [0.01, 0.02, 0.05]
+radius = 0.005
+material = "steel"
+motion = { velocity = [0.0, 0.0, 0.1], start = 0.1 }
+rotation = { omega = [0.0, 0.0, 10.471975511965976], point = [0.0, 0.0, 0.0], start = 0.2, stop = 0.5 }
+"""
+    model = Model.from_scene(parse_scene(scene_text(walls, _sphere((0.0, 0.01, 0.09)))))
+    motion = WallMotion(model.scene.walls, model.walls)
+    assert motion._turns_geometry == [True]
+    geom = model.walls.geometry
+    t, dt = 0.35, 1e-5          # a quarter turn after 0.2 s (pi / 0.3 rad/s)
+    motion.update(geom, model.walls, t, dt)
+    shift = np.array([0.0, 0.0, 0.1 * (t - 0.1)])
+    assert np.allclose(model.walls.point[0], [0.0, 0.01, 0.05] + shift, atol=1e-15)
+    assert np.allclose(model.walls.normal[0], [-1.0, 0.0, 0.0], atol=1e-15)
+    assert np.array_equal(geom[0, 1:4], model.walls.point[0])
+    row = motion.table[0]
+    assert np.array_equal(row[M_VELOCITY:M_VELOCITY + 3], [0.0, 0.0, 0.1])
+    assert np.array_equal(row[M_OMEGA:M_OMEGA + 3], [0.0, 0.0, 10.471975511965976])
+    assert np.allclose(row[M_POINT:M_POINT + 3], shift, atol=1e-15)
+    motion.update(geom, model.walls, 0.7, dt)     # after the rotation's stop: half-turn total
+    assert np.allclose(model.walls.normal[0], [0.0, -1.0, 0.0], atol=1e-12)
+    assert not motion.table[0, M_OMEGA:M_OMEGA + 3].any()

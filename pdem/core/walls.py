@@ -1,4 +1,4 @@
-"""Walls: infinite planes, finite two-sided rectangles and finite cylinders, as bodies of infinite mass.
+"""Walls: infinite planes, finite two-sided rectangles and finite cylinders, of infinite mass.
 
 A particle touches a wall when its centre is closer than its radius to the wall's closest point
 q: for a ``plane`` the signed distance d = (x - p) . n_w (one-sided: a particle behind the plane is
