@@ -62,8 +62,28 @@ class Interaction:
 
 
 @dataclass(frozen=True)
+class WallTranslation:
+    """``motion = { velocity, start, stop }`` of a wall: it moves at ``velocity`` [m/s] from
+    ``start`` to ``stop`` [s] (None: for ever), and rests before and after."""
+    velocity: Vec3
+    start: float = 0.0
+    stop: Optional[float] = None
+
+
+@dataclass(frozen=True)
+class WallRotation:
+    """``rotation = { omega, point, start, stop }`` of a wall: it turns at the angular velocity
+    ``omega`` [rad/s] about the axis along omega through ``point`` [m] (carried along by the
+    wall's translation) from ``start`` to ``stop`` [s] (None: for ever)."""
+    omega: Vec3
+    point: Vec3
+    start: float = 0.0
+    stop: Optional[float] = None
+
+
+@dataclass(frozen=True)
 class Wall:
-    kind: str                    # "plane" | "rectangle"
+    kind: str                    # "plane" | "rectangle" | "cylinder"
     material: str
     point: Vec3 = (0.0, 0.0, 0.0)    # plane: a point on it
     normal: Vec3 = (0.0, 0.0, 1.0)   # plane: unit normal pointing to the particle side
@@ -71,6 +91,18 @@ class Wall:
     edge1: Vec3 = (0.0, 0.0, 0.0)    # rectangle: first edge vector from corner [m]
     edge2: Vec3 = (0.0, 0.0, 0.0)    # rectangle: second edge vector, perpendicular to edge1
     name: str = ""
+    end1: Vec3 = (0.0, 0.0, 0.0)     # cylinder: centre of one end circle [m]
+    end2: Vec3 = (0.0, 0.0, 0.0)     # cylinder: centre of the other end circle [m]
+    radius: float = 0.0              # cylinder: radius [m]
+    side: str = "inner"              # cylinder: "inner" | "outer" | "both"
+    motion: Optional[WallTranslation] = None
+    rotation: Optional[WallRotation] = None
+    remove_at: Optional[float] = None    # [s]: the wall is gone from this time on (a gate)
+
+    @property
+    def moves(self) -> bool:
+        """Whether the wall has a prescribed motion, rotation or removal time."""
+        return self.motion is not None or self.rotation is not None or self.remove_at is not None
 
 
 @dataclass(frozen=True)
@@ -206,7 +238,8 @@ NORMAL_MODELS = ("hertz", "linear", "walton_braun")
 DAMPING_MODELS = ("restitution", "paper", "none")
 TANGENTIAL_MODELS = ("mindlin", "none")
 ROLLING_MODELS = ("none", "constant_torque", "epsd")
-WALL_KINDS = ("plane", "rectangle")
+WALL_KINDS = ("plane", "rectangle", "cylinder")
+CYLINDER_SIDES = ("inner", "outer", "both")
 ARRANGEMENTS = ("random", "lattice")
 RADIUS_DISTRIBUTIONS = ("lognormal", "normal", "uniform", "discrete")
 PACKING_FORMATS = ("lammps-data", "csv", "pdem")
