@@ -303,3 +303,29 @@ def test_history_columns_follow_the_kernels_layout():
         assert sum(c.stop - c.start for c in cols.values()) == width
         order = [k for k in ("tangential", "normal", "rolling") if k in cols]
         assert list(cols) == order and (not cols or cols[order[0]].start == 0)
+
+
+def test_a_cylinder_new_to_the_stage_is_checked_against_the_particles(sliding, tmp_path):
+    """The sphere sits at the origin's height R: a tube through it is refused, one clear of it
+    is accepted."""
+    ck = sliding / "a" / "checkpoint.h5"
+    x = read_checkpoint(ck).state["position"][0]
+
+    def tube(radius):
+        return sliding_scene(0.1) + f"""
+[[walls]]
+name = "tube"
+kind = "cylinder"
+end1 = [{x[0] - 0.01}, {x[1]}, 0.02]
+end2 = [{x[0] + 0.01}, {x[1]}, 0.02]
+radius = {radius}
+side = "outer"
+material = "glass"
+"""
+    f = tmp_path / "t.toml"
+    f.write_text(tube(0.019))
+    refused(pdem("run", "--restart", ck, "--scene", f, "--out", tmp_path / "o", "--no-frames",
+                 "--steps", 1), "walls[1]", "'tube'", "new to the stage")
+    f.write_text(tube(0.005))
+    ok(pdem("run", "--restart", ck, "--scene", f, "--out", tmp_path / "o", "--no-frames",
+            "--steps", 1))

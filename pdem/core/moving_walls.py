@@ -34,12 +34,13 @@ import math
 import numpy as np
 from numba import njit
 
-from pdem.core.contact import (BLOCK, COEFFICIENT_COLUMNS, NORMAL_HERTZ, ROLLING_NONE,
-                               TANGENTIAL_NONE, WB_E, WB_FN, WB_FX, WB_FY, WB_FZ, WB_KN, WB_M,
-                               WB_NX, WB_NY, WB_NZ, WB_OSX, WB_OSY, WB_OSZ, WB_OV, WB_R,
-                               WB_ROWS, WB_SX, WB_SY, WB_SZ, WB_TX, WB_TY, WB_TZ, WB_VX, WB_VY,
-                               WB_VZ, all_equal, fill_coefficient_rows, given_normal_block,
-                               rolling_torque)
+from pdem.core.contact import (BLOCK, COEFFICIENT_COLUMNS, NORMAL_HERTZ, NORMAL_WALTON_BRAUN,
+                               P_K_UNLOAD, ROLLING_NONE, TANGENTIAL_NONE, WB_DM, WB_E, WB_FN,
+                               WB_FX, WB_FY, WB_FZ, WB_K2, WB_KN, WB_M, WB_NX, WB_NY, WB_NZ,
+                               WB_ODM, WB_OSX, WB_OSY, WB_OSZ, WB_OV, WB_R, WB_ROWS, WB_SX,
+                               WB_SY, WB_SZ, WB_TX, WB_TY, WB_TZ, WB_VX, WB_VY, WB_VZ,
+                               all_equal, fill_coefficient_rows, fill_unload_row,
+                               given_normal_block, rolling_torque)
 from pdem.core.walls import (G_AXIS1, G_AXIS2, G_KIND, G_MATERIAL, G_NORMAL, G_POINT,
                              WALL_CYLINDER, WALL_PLANE, WALL_REMOVED, wall_separation)
 
@@ -188,13 +189,17 @@ def moving_wall_forces(n_owned, wall_start, wall_index, pos, vel, omega, radius,
     tangential = tangential_model != TANGENTIAL_NONE
     rolling = rolling_model != ROLLING_NONE
     hertz = normal_model == NORMAL_HERTZ
+    walton = normal_model == NORMAL_WALTON_BRAUN
     n_hist = wall_hist.shape[1]
-    roll_col = 3 if tangential else 0
+    dm_col = 3 if tangential else 0
+    roll_col = dm_col + (1 if walton else 0)
     n_walls = wall_geom.shape[0]
     b = np.zeros(WB_ROWS * BLOCK)
     uniform = all_equal(mat, n_owned) and all_equal(wall_geom[:, G_MATERIAL], n_walls)
     if uniform and n_owned > 0 and n_walls > 0:
         fill_coefficient_rows(b, WB_E, params, mat[0], int(wall_geom[0, G_MATERIAL]))
+        if walton:
+            fill_unload_row(b, WB_K2, params, mat[0], int(wall_geom[0, G_MATERIAL]))
     staged = np.empty(BLOCK, np.int64)
     rows = np.empty(BLOCK, np.int64)
     surface = np.empty((BLOCK, 3))     # the wall's surface velocity at each staged contact
@@ -240,6 +245,8 @@ def moving_wall_forces(n_owned, wall_start, wall_index, pos, vel, omega, radius,
                 b[WB_SX * BLOCK + m] = wall_hist[h, 0]
                 b[WB_SY * BLOCK + m] = wall_hist[h, 1]
                 b[WB_SZ * BLOCK + m] = wall_hist[h, 2]
+            if walton:
+                b[WB_DM * BLOCK + m] = wall_hist[h, dm_col]
             b[WB_NX * BLOCK + m] = nx
             b[WB_NY * BLOCK + m] = ny
             b[WB_NZ * BLOCK + m] = nz
@@ -253,6 +260,8 @@ def moving_wall_forces(n_owned, wall_start, wall_index, pos, vel, omega, radius,
                 wm = int(wall_geom[w, G_MATERIAL])
                 for c in range(len(COEFFICIENT_COLUMNS)):
                     b[(WB_E + c) * BLOCK + m] = params[mat[i], wm, COEFFICIENT_COLUMNS[c]]
+                if walton:
+                    b[WB_K2 * BLOCK + m] = params[mat[i], wm, P_K_UNLOAD]
             staged[m] = kw
             rows[m] = i
             wall_contacts += 1
@@ -262,25 +271,26 @@ def moving_wall_forces(n_owned, wall_start, wall_index, pos, vel, omega, radius,
                 power += _evaluate_moving_block(b, m, staged, rows, surface, wall_index,
                                                 n_walls, omega, radius, mass, mat, params,
                                                 wall_geom, wall_motion, hertz, tangential,
-                                                rolling, rolling_model, dt, wall_hist,
-                                                roll_col, wall_force)
+                                                walton, rolling, rolling_model, dt, wall_hist,
+                                                dm_col, roll_col, wall_force)
                 m = np.int64(0)
     if m > 0:
         power += _evaluate_moving_block(b, m, staged, rows, surface, wall_index, n_walls, omega,
                                         radius, mass, mat, params, wall_geom, wall_motion,
-                                        hertz, tangential, rolling, rolling_model, dt,
-                                        wall_hist, roll_col, wall_force)
+                                        hertz, tangential, walton, rolling, rolling_model, dt,
+                                        wall_hist, dm_col, roll_col, wall_force)
     return wall_contacts, max_ratio, power
 
 
 @njit(cache=True)
 def _evaluate_moving_block(b, m, staged, rows, surface, wall_index, n_walls, omega, radius,
                            mass, mat, params, wall_geom, wall_motion, hertz, tangential,
-                           rolling, rolling_model, dt, wall_hist, roll_col, wall_force):
+                           walton, rolling, rolling_model, dt, wall_hist, dm_col, roll_col,
+                           wall_force):
     """Run the block law over the m staged contacts and write them back (forces,
     -R_i n x Ft plus the rolling torque on the spin relative to the wall's, springs); returns
     the power sum F . u of the block [W]."""
-    given_normal_block(b, m, hertz, tangential, dt)
+    given_normal_block(b, m, hertz, tangential, walton, dt)
     power = 0.0
     for k in range(m):
         kw = staged[k]
@@ -305,6 +315,8 @@ def _evaluate_moving_block(b, m, staged, rows, surface, wall_index, n_walls, ome
             tx = -r * b[WB_TX * BLOCK + k]
             ty = -r * b[WB_TY * BLOCK + k]
             tz = -r * b[WB_TZ * BLOCK + k]
+        if walton:
+            wall_hist[h, dm_col] = b[WB_ODM * BLOCK + k]
         if rolling:
             wm = int(wall_geom[w, G_MATERIAL])
             mx, my, mz = rolling_torque(b[WB_NX * BLOCK + k], b[WB_NY * BLOCK + k],

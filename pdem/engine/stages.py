@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pdem.core.walls import describe_wall
+from pdem.core.walls import cylinder_distances, describe_wall
 
 
 class StageError(ValueError):
@@ -72,11 +72,13 @@ def match_walls(old: list[dict], new: list[dict]) -> list[int]:
 
 
 def _wall_overlaps(wall, pos: np.ndarray, rad: np.ndarray) -> np.ndarray:
-    """Overlap [m] of each sphere with ``wall`` (negative: a gap); a centre behind a plane gives
-    an overlap above its radius (planes are one-sided)."""
+    """Overlap [m] of each sphere with ``wall`` (negative: a gap); a centre behind a plane or a
+    one-sided cylinder gives an overlap above its radius."""
     if wall.kind == "plane":
         n = np.asarray(wall.normal, float)
         d = (pos - np.asarray(wall.point, float)) @ (n / np.linalg.norm(n))
+    elif wall.kind == "cylinder":
+        d = cylinder_distances(wall, pos)
     else:
         c = np.asarray(wall.corner, float)
         e1 = np.asarray(wall.edge1, float)
