@@ -78,7 +78,10 @@ Sections and keys ("required" = no default; every other key may be left out):
     material, wall material) pair. Entries for pairs that cannot touch are allowed; a pair listed
     twice is an error.
 ``[[walls]]`` (optional): ``kind`` = ``"plane"`` | ``"rectangle"``, ``material`` (required),
-    ``name`` (default "").
+    ``name`` (optional: 1-64 characters, a letter, then letters, digits, ``_`` or ``-``; unique
+    among the walls): a named wall gets the columns ``wall_<name>_fx``, ``_fy``, ``_fz`` (force
+    [N] the particles exert on it) and ``_tx``, ``_ty``, ``_tz`` (torque [N m] about its
+    ``point`` or ``corner``) in diagnostics.csv (:mod:`pdem.engine.loads`).
     plane: ``point`` (required), ``normal`` (required, non-zero, stored normalised, pointing to
     the particle side). rectangle (a finite two-sided plate): ``corner``, ``edge1``, ``edge2``
     (required; edges non-zero and perpendicular to within 1e-9 relative).
@@ -133,6 +136,10 @@ Sections and keys ("required" = no default; every other key may be left out):
     type, radius, mass, v, omega (default ``[]``); ``checkpoint_interval`` > 0 [s] of simulated
     time between checkpoints (default: none; a checkpoint is still written at the end of every
     run and when the run is interrupted).
+    ``contacts`` = true | false (default false): with every particle frame also a contact
+    frame, each contact as a line between the centres (or to the wall) with its pair, overlap
+    and normal and tangential force (contacts.pvd + contacts_<step>.vtu;
+    :func:`pdem.engine.loads.contact_frame`).
 ``[neighbor]`` (optional): ``skin`` > 0 [m] (default ``None``: 0.3 x largest radius).
 ``[decomposition]`` (optional): how space is split over the MPI ranks (results are bit for bit
     the same whatever the split): ``grid`` = ``[px, py, pz]``, 3 integers >= 1, the bricks along

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import math
+import re
 from typing import Tuple
 
 from pdem.scene.reader import _SEED, _Reader, _count, _fmt, _interval
@@ -22,6 +23,9 @@ _INLET_KEYS = ("material", "radius", "count", "rate", "region", "velocity", "see
                "interval")
 
 _PERPENDICULAR_TOL = 1e-9
+# a wall's name becomes part of diagnostics column names (wall_<name>_fx, ...): a letter, then
+# letters, digits, '_' or '-'
+_WALL_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_-]{0,63}")
 
 
 def _norm(v: Vec3) -> float:
@@ -43,13 +47,14 @@ def _material_ref(r: _Reader, table: dict, path: str, names: Tuple[str, ...]) ->
 def _parse_walls(r: _Reader, doc: dict, names: Tuple[str, ...]) -> Tuple[Wall, ...]:
     entries = r.table_array(doc, "walls", required=False)
     out = []
+    named: dict = {}
     for i, t in enumerate(entries):
         path = f"walls[{i}]"
         kind = r.choice(t, "kind", f"{path}.kind", WALL_KINDS)
         r.check_keys(t, path, _PLANE_KEYS if kind == "plane" else _RECTANGLE_KEYS,
                      what=f'a [[walls]] table of kind = "{kind}"')
         material = _material_ref(r, t, f"{path}.material", names)
-        name = r.string(t, "name", f"{path}.name", "")
+        name = _wall_name(r, t, i, named)
         if kind == "plane":
             point = r.vec3(t, "point", f"{path}.point")
             normal = r.vec3(t, "normal", f"{path}.normal")
@@ -74,6 +79,25 @@ def _parse_walls(r: _Reader, doc: dict, names: Tuple[str, ...]) -> Tuple[Wall, .
             out.append(Wall(kind=kind, material=material, corner=corner, edge1=e1, edge2=e2,
                             name=name))
     return tuple(out)
+
+
+def _wall_name(r: _Reader, t: dict, i: int, named: dict) -> str:
+    """The optional ``name`` of walls[i] ("" when absent): 1-64 characters, a letter first,
+    then letters, digits, '_' or '-', unique among the scene's walls (it names the wall's
+    force columns in diagnostics.csv). ``named``: name -> index of the walls so far."""
+    path = f"walls[{i}]"
+    if "name" not in t:
+        return ""
+    name = r.string(t, "name", f"{path}.name")
+    if not _WALL_NAME.fullmatch(name):
+        raise r.fail(f"{path}.name", "must be 1 to 64 characters: a letter, then letters, "
+                     "digits, '_' or '-' (it names the diagnostics columns wall_<name>_fx ...; "
+                     "leave the key out for an unnamed wall)", name)
+    if name in named:
+        raise r.fail(f"{path}.name", f"already names walls[{named[name]}]; wall names must be "
+                     "unique", name)
+    named[name] = i
+    return name
 
 
 def _inside(p: Vec3, domain: Domain) -> bool:

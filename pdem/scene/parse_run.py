@@ -11,7 +11,7 @@ from pdem.scene.types import (DECOMPOSITION_AXES, EXTRA_FIELDS, MAX_COEFFICIENT,
                               OutputSettings, StabilitySettings)
 
 _OUTPUT_KEYS = ("interval", "diagnostics_every", "progress_every", "formats", "extra_fields",
-                "checkpoint_interval")
+                "checkpoint_interval", "contacts")
 _NEIGHBOR_KEYS = ("skin",)
 _DECOMPOSITION_KEYS = ("axis", "imbalance_threshold", "grid")
 _STABILITY_KEYS = ("max_overlap_ratio", "energy_growth", "max_dt_ratio",
@@ -33,6 +33,7 @@ def _parse_output(r: _Reader, doc: dict) -> OutputSettings:
                                   allow_empty=True),
         checkpoint_interval=r.number(t, "checkpoint_interval", "output.checkpoint_interval",
                                      None, _up_to(MAX_TIME), unit="s"),
+        contacts=r.boolean(t, "contacts", "output.contacts", False),
     )
 
 

@@ -147,6 +147,14 @@ class _Reader:
             raise self.fail(path, f"must be {check[1]}", value)
         return int(value)
 
+    def boolean(self, table: dict, key: str, path: str, default: Any = _REQUIRED) -> Any:
+        value = self._get(table, key, path, default, "true or false")
+        if value is default and key not in table:
+            return default
+        if not isinstance(value, bool):
+            raise self.fail(path, f"must be true or false, not {_type_name(value)}", value)
+        return value
+
     def string(self, table: dict, key: str, path: str, default: Any = _REQUIRED) -> Any:
         value = self._get(table, key, path, default, "a string")
         if value is default and key not in table:

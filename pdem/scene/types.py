@@ -126,6 +126,7 @@ class OutputSettings:
     formats: Tuple[str, ...] = ("xdmf",)          # frame formats, subset of OUTPUT_FORMATS
     extra_fields: Tuple[str, ...] = ()            # optional frame arrays, subset of EXTRA_FIELDS
     checkpoint_interval: Optional[float] = None   # simulated seconds between checkpoints
+    contacts: bool = False       # write a contact frame (contacts.pvd) with every particle frame
 
 
 @dataclass(frozen=True)
