@@ -137,7 +137,8 @@ def main(args, out, comm) -> int:
         if not args.no_frames and "xdmf" in scene.output.formats and any(scene.simulation.gravity):
             report_pile(scene, out_dir, say)
         frames = {"xdmf": "particles.xmf", "vtu": "particles.pvd"}
-        shown = ", ".join(str(out_dir / frames[f]) for f in scene.output.formats)
+        shown = ", ".join([str(out_dir / frames[f]) for f in scene.output.formats]
+                          + ([str(out_dir / "contacts.pvd")] if scene.output.contacts else []))
         say(f"  wrote {out_dir / 'diagnostics.csv'}"
             + ("" if args.no_frames else f", {shown} (open in ParaView)"))
         if summary.checkpoint is not None:

@@ -183,6 +183,33 @@ def build_wall_list(pos, radius, n_owned, geom, skin, wall_hist):
     return start, index[:m].copy()
 
 
+@njit(cache=True)
+def touching_walls(pos, radius, n_owned, wall_start, wall_index, geom):
+    """The listed (particle, wall) entries whose particle touches its wall (distance d < R,
+    the test of pdem.core.forces.wall_forces), for the contact frame.
+
+    pos (n, 3) [m], radius (n,) [m], wall_start / wall_index: ``build_wall_list``; geom:
+    WallSet.geometry. Returns entry (k,) int64 (index into wall_index), d (k,) [m] the centre's
+    distance to the wall and normal (k, 3) the unit normal from the wall to the centre.
+    """
+    entry = np.empty(len(wall_index), np.int64)
+    dist = np.empty(len(wall_index))
+    normal = np.empty((len(wall_index), 3))
+    m = 0
+    for i in range(n_owned):
+        for kw in range(wall_start[i], wall_start[i + 1]):
+            d, nx, ny, nz = wall_separation(pos[i, 0], pos[i, 1], pos[i, 2], geom,
+                                            wall_index[kw])
+            if d < radius[i]:
+                entry[m] = kw
+                dist[m] = d
+                normal[m, 0] = nx
+                normal[m, 1] = ny
+                normal[m, 2] = nz
+                m += 1
+    return entry[:m].copy(), dist[:m].copy(), normal[:m].copy()
+
+
 # ------------------------------------------------------------------ start-up and energy geometry
 
 def vector_text(v) -> str:

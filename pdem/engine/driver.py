@@ -8,8 +8,9 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from pdem.engine.simulation import DIAGNOSTIC_COLUMNS, Simulation
+from pdem.engine.simulation import Simulation
 from pdem.scene import source_text
+from pdem.engine.loads import CONTACT_FIELDS, contact_frame
 from pdem.engine.state import frame_fields, write_checkpoint_collective
 
 
@@ -75,7 +76,8 @@ def run_simulation(sim: Simulation, n_steps: int, out_dir: Path | None, *, log=p
     ``on_row(row)``, if given, is called on every rank with each diagnostics row (the same row
     everywhere), after it is logged and the energy checked: a caller's hook for what happens
     between rows (``scripts/bench`` times the phases of a scene with it)."""
-    from pdem.io import DiagnosticsLog, VtuParticleWriter, XdmfParticleWriter, write_walls_vtu
+    from pdem.io import (DiagnosticsLog, VtuContactWriter, VtuParticleWriter,
+                         XdmfParticleWriter, write_walls_vtu)
 
     scene = sim.scene
     root = sim.rank == 0
@@ -91,16 +93,23 @@ def run_simulation(sim: Simulation, n_steps: int, out_dir: Path | None, *, log=p
     start_step = sim.step
     end_step = start_step + n_steps
     writers = []
+    contact_writer = None
     log_csv = None
     if root and out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
-        log_csv = DiagnosticsLog(out_dir / "diagnostics.csv", DIAGNOSTIC_COLUMNS,
+        log_csv = DiagnosticsLog(out_dir / "diagnostics.csv", sim.diagnostic_columns,
                                  append=restarted, restart_step=start_step - 1 if restarted else None)
         if do_frames:
             cut = sim.time if restarted else None
             for fmt in scene.output.formats:
                 cls = XdmfParticleWriter if fmt == "xdmf" else VtuParticleWriter
                 writers.append(_open_frame_writer(cls, out_dir, cut, log))
+            if scene.output.contacts:
+                # a continuation keeps the frame of its first step: the forces restored with
+                # the checkpoint do not give the contacts (pdem.engine.loads), the first part
+                # of the run wrote them
+                contact_writer = _open_frame_writer(
+                    VtuContactWriter, out_dir, None if cut is None else cut + 0.5 * sim.dt, log)
             walls = sim.walls.as_dicts()
             if walls:
                 write_walls_vtu(out_dir / "walls.vtu", walls, scene.domain.lo, scene.domain.hi)
@@ -127,6 +136,12 @@ def run_simulation(sim: Simulation, n_steps: int, out_dir: Path | None, *, log=p
         if data is not None:
             for w in writers:
                 w.write_frame(sim.step, sim.time, data)
+        if scene.output.contacts and not (restarted and sim.step == start_step):
+            contacts = contact_frame(sim)
+            if contact_writer is not None and contacts is not None:
+                contact_writer.write_frame(sim.step, sim.time, contacts["end_a"],
+                                           contacts["end_b"],
+                                           {k: contacts[k] for k in CONTACT_FIELDS})
         sim.timers["output"] += time.perf_counter() - t0
 
     def checkpoint():
@@ -208,8 +223,9 @@ def _open_frame_writer(cls, out_dir: Path, cut: float | None, log):
         if cut is None:
             raise
         index = getattr(cls, "__name__", "")
-        damaged = [out_dir / "particles.h5"] if index == "XdmfParticleWriter" else \
-            [out_dir / "particles.pvd"]
+        damaged = ([out_dir / "particles.h5"] if index == "XdmfParticleWriter" else
+                   [out_dir / "contacts.pvd"] if index == "VtuContactWriter" else
+                   [out_dir / "particles.pvd"])
         for p in damaged:
             if p.exists():
                 os.replace(p, p.with_name(p.name + ".damaged"))

@@ -32,6 +32,7 @@ from __future__ import annotations
 import sys
 import time
 
+from pdem.engine.loads import contact_frame
 from pdem.scene import SceneError, list_embedded_scenes, load_scene
 
 # steps run per scene at most; a scene stops earlier once it has rebuilt (and inserted, if it pours)
@@ -54,6 +55,7 @@ def _exercise(name: str, simulation_class) -> dict:
             sim.diagnostics()
             sim.check_energy()
     sim.check_stability()
+    contact_frame(sim)   # its wall kernel, for scenes with [output] contacts = true
     return {"scene": name, "steps": steps, "rebuilds": sim.rebuilds, "particles": sim.next_id}
 
 

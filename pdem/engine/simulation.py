@@ -34,6 +34,7 @@ from decomposition import BrickDecomposition, SelfComm
 from pdem.core.contact import pair_forces
 from pdem.core.forces import accumulate_forces, wall_forces
 from pdem.engine.generate import build_particles, check_regions_in_front
+from pdem.engine.loads import named_walls, wall_load_columns
 from pdem.engine.monitor import Monitor
 from pdem.engine.state import (decomposition_layout, gather_frame, global_state, restart_arrays,
                                diagnostics_row, restart_metadata, restore_bookkeeping,
@@ -89,6 +90,12 @@ class Simulation:
         self.with_history = model.with_history
         self.domain_lo = model.domain_lo
         self.domain_hi = model.domain_hi
+        # walls with a name get force and torque columns in the diagnostics (pdem.engine.loads)
+        self.named_walls = named_walls(scene)
+        self.diagnostic_columns = DIAGNOSTIC_COLUMNS + wall_load_columns(self.named_walls)
+        # (step, loads) of a checkpoint continued: the named walls' loads at its step, which
+        # the forces restored with it do not give (pdem.engine.state.restore_bookkeeping)
+        self.restored_wall_loads = None
 
         if restart is None:
             initial = build_particles(scene)

@@ -14,6 +14,7 @@ import numpy as np
 from decomposition import BrickLayout
 
 from pdem.core.integrate import gravity_potential, kinetic_energy_stats
+from pdem.engine.loads import wall_load_row, wall_loads
 from pdem.engine.monitor import report_lost_particles
 
 if TYPE_CHECKING:
@@ -114,7 +115,9 @@ def restart_metadata(sim) -> dict:
     wall_contacts = sim.comm.allreduce(int(sim.last_wall_contacts), "sum")
     removed = sim.comm.allreduce(int(sim.removed), "sum")
     reference = sim.monitor.energy_reference
-    return {
+    # the named walls' loads at this step: a continuation cannot recompute them
+    loads = {"wall_loads": wall_loads(sim)} if sim.named_walls else {}
+    return {**loads,
         "step": sim.step, "time": sim.time, "dt": sim.dt,
         "n_total_initial": sim.next_id, "removed": removed,
         "removed_ids": ids[by_id], "removed_energies": energies[by_id],
@@ -308,6 +311,13 @@ def restore_bookkeeping(sim, restart: dict) -> None:
     # per-rank contact counts are only used in diagnostics, which recomputes after a step
     sim.last_contacts = int(restart["last_contacts"]) if root else 0
     sim.last_wall_contacts = int(restart["last_wall_contacts"]) if root else 0
+    if sim.named_walls:
+        # a checkpoint without them (written before wall loads existed, or for other names):
+        # the continuation's first row says "not known" (nan) rather than a wrong zero
+        loads = restart.get("wall_loads")
+        known = loads is not None and np.size(loads) == 6 * len(sim.named_walls)
+        sim.restored_wall_loads = (sim.step, np.asarray(loads, float) if known
+                                   else np.full((len(sim.named_walls), 6), np.nan))
 
 
 def diagnostics_row(sim) -> dict:
@@ -334,6 +344,7 @@ def diagnostics_row(sim) -> dict:
     counts = sim.comm.allgather(n)
     mean = sum(counts) / len(counts)
     imbalance = max(counts) / mean if mean > 0 else 1.0
+    loads = wall_load_row(sim)
     sim.timers["diagnostics"] += time.perf_counter() - t0
     row = {
         "step": sim.step, "time": sim.time, "particles": int(sums[0]),
@@ -342,6 +353,7 @@ def diagnostics_row(sim) -> dict:
         "total_kinetic_energy": float(sums[3]), "max_overlap_ratio": ratio,
         "removed": int(sums[4]), "imbalance": imbalance,
     }
+    row.update(loads)
     expected = sim.next_id - int(sums[4])
     if int(sums[0]) != expected:
         report_lost_particles(sim.comm, sim.local["gid"][:n], sim.removed_ids,

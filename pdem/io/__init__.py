@@ -16,6 +16,7 @@ from pdem.io.checkpoint import (
 from pdem.io.csvlog import DiagnosticsLog, format_value, read_diagnostics
 from pdem.io.plot import plot_kinetic_energy
 from pdem.io.vtu import (
+    VtuContactWriter,
     VtuParticleWriter,
     clip_plane_to_box,
     polygon_area,
@@ -32,6 +33,7 @@ __all__ = [
     "list_frames",
     "EMPTY_FRAME_TREATMENT",
     "VtuParticleWriter",
+    "VtuContactWriter",
     "write_walls_vtu",
     "clip_plane_to_box",
     "rectangle_vertices",

@@ -25,7 +25,10 @@ Layout of ``checkpoint.h5`` (layout version :data:`LAYOUT_VERSION`)::
                             py + 1 along y, then the pz + 1 along z; a restart on the same grid
                             takes them up); a checkpoint written before bricks has slab_cuts
                             instead (float64 [m], ranks + 1 cuts along the slab axis), which is
-                            still read
+                            still read; wall_loads (float64 (n_named, 6), only for a scene
+                            with named walls): the force [N] and torque [N m] on each named
+                            wall at this step (pdem.engine.loads), which a continuation's first
+                            diagnostics row cannot recompute
     /random                 empty group: the only random numbers drawn during a run are those
                             of particle insertion, whose generator states are in /insertion
     /insertion              state: JSON of ``pdem.engine.insertion.Inserter.state()`` (progress and
@@ -68,6 +71,8 @@ PARTICLE_FIELDS = ("id", "position", "v", "omega", "radius", "mass", "type", "f"
 CONTACT_FIELDS = ("pair_ids", "pair_springs", "wall_springs")
 BOOKKEEPING_FIELDS = ("removed_ids", "removed_energies", "energy_reference", "decomposition_grid",
                       "decomposition_cuts")
+# written when the state has them, read when the file has them
+OPTIONAL_BOOKKEEPING = ("wall_loads",)
 _INTEGER_BOOKKEEPING = ("removed_ids", "decomposition_grid")
 # scalar bookkeeping: name -> type
 SCALARS = {"step": int, "time": float, "dt": float, "n_total_initial": int, "removed": int,
@@ -190,6 +195,9 @@ def write_checkpoint(path: Path, state: dict, *, scene_toml: str, scene_resolved
         datasets[f"bookkeeping/{k}"] = np.ascontiguousarray(
             np.asarray(v if v is not None else [],
                        np.int64 if k in _INTEGER_BOOKKEEPING else float))
+    for k in OPTIONAL_BOOKKEEPING:
+        if state.get(k) is not None:
+            datasets[f"bookkeeping/{k}"] = np.ascontiguousarray(np.asarray(state[k], float))
     toml_bytes = scene_toml.encode("utf-8")
     resolved_text = json.dumps(scene_resolved, sort_keys=True)
     scalars = {k: typ(state[k]) for k, typ in SCALARS.items()}
@@ -310,6 +318,9 @@ def _read_open(h5, path: Path) -> Checkpoint:
         if name not in h5:
             raise CheckpointError(f"{where}: incomplete checkpoint: no /{name}")
         datasets[name] = h5[name][()]
+    for k in OPTIONAL_BOOKKEEPING:
+        if f"bookkeeping/{k}" in h5:
+            datasets[f"bookkeeping/{k}"] = h5[f"bookkeeping/{k}"][()]
     for name in ("scene/toml", "scene/resolved"):
         if name not in h5:
             raise CheckpointError(f"{where}: incomplete checkpoint: no /{name}")

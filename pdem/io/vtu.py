@@ -9,6 +9,10 @@ also written atomically (temporary name + :func:`os.replace`).
 ParaView read them fine, but meshio 5.3 cannot read a 0-point VTU back
 (it raises while decoding the empty arrays), so use VTK to inspect those.
 
+:class:`VtuContactWriter` writes contact frames the same way (``contacts_<step:06d>.vtu``,
+``contacts.pvd``): one ``line`` cell (VTK_LINE) per contact with two points of its own, the
+contact's quantities as cell data, so ParaView draws force chains directly.
+
 :func:`write_walls_vtu` writes plane walls clipped to the domain box and
 rectangle walls as polygon cells with a ``wall_index`` cell array.
 """
@@ -27,6 +31,7 @@ from pdem.io._common import Writer, atomic_replace, atomic_write_text, check_fie
 
 __all__ = [
     "VtuParticleWriter",
+    "VtuContactWriter",
     "write_walls_vtu",
     "clip_plane_to_box",
     "rectangle_vertices",
@@ -56,23 +61,12 @@ def read_pvd(path: Path) -> list[tuple[float, str]]:
     return [(float(ds.get("timestep")), ds.get("file")) for ds in root.iter("DataSet")]
 
 
-class VtuParticleWriter(Writer):
-    """Write one VTU file per frame plus a ``.pvd`` time index (ParaView Collection).
+class _VtuSeries(Writer):
+    """One VTU file per frame, ``<basename>_<step:06d>.vtu``, and their ``<basename>.pvd`` time
+    index (a ParaView Collection), rewritten atomically after each frame; restart handling as
+    described for :class:`VtuParticleWriter`."""
 
-    Parameters
-    ----------
-    out_dir : Path
-        Output directory (created if missing).
-    basename : str
-        Frames are ``<basename>_<step:06d>.vtu``, the index ``<basename>.pvd``.
-    append_after_time : float or None
-        ``None`` (default): start fresh, deleting an existing ``.pvd`` and all
-        ``<basename>_<digits>.vtu`` files. A float ``t`` [s]: restart mode; keep
-        the entries of an existing ``.pvd`` with timestep < ``t``, delete the
-        frame files of the others, and continue appending.
-    """
-
-    def __init__(self, out_dir: Path, basename: str = "particles", append_after_time: float | None = None):
+    def __init__(self, out_dir: Path, basename: str, append_after_time: float | None = None):
         self.out_dir = Path(out_dir)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.basename = basename
@@ -105,24 +99,12 @@ class VtuParticleWriter(Writer):
         """Path of the VTU file for ``step``."""
         return self.out_dir / f"{self.basename}_{int(step):06d}.vtu"
 
-    def write_frame(self, step: int, time: float, fields: dict[str, np.ndarray]) -> None:
-        """Write ``<basename>_<step>.vtu`` (vertex cells, point_data = fields) and rewrite the ``.pvd``.
-
-        ``fields`` must hold ``position`` (n, 3) [m]; all other entries are
-        point data of shape (n,) or (n, k) with dtypes kept (e.g. ``id``
-        int64, ``type`` int32, ``radius`` [m], ``v`` (n, 3) [m/s]).
-        Writing a step again replaces its file and index entry.
-        """
-        meshio = _meshio()
-        time = float(time)
-        n, arrays = check_fields(fields)
-        points = arrays.pop("position")
-        cells = [("vertex", np.arange(n, dtype=np.int64).reshape(n, 1))]
-        mesh = meshio.Mesh(points, cells, point_data=arrays)
+    def _write_mesh(self, step: int, time: float, mesh) -> None:
+        """Write ``mesh`` as the frame of ``step`` at ``time`` [s] and list it in the index."""
         path = self.frame_path(step)
         _atomic_meshio_write(path, mesh)
         self._entries = [e for e in self._entries if e[1] != path.name]
-        self._entries.append((time, path.name))
+        self._entries.append((float(time), path.name))
         self._write_index()
 
     def _write_index(self) -> None:
@@ -135,6 +117,74 @@ class VtuParticleWriter(Writer):
             lines.append(f'    <DataSet timestep="{t!r}" group="" part="0" file={quoteattr(fname)}/>\n')
         lines += ["  </Collection>\n", "</VTKFile>\n"]
         atomic_write_text(self.pvd_path, "".join(lines))
+
+
+class VtuParticleWriter(_VtuSeries):
+    """Write one VTU file per frame plus a ``.pvd`` time index (ParaView Collection).
+
+    Parameters
+    ----------
+    out_dir : Path
+        Output directory (created if missing).
+    basename : str
+        Frames are ``<basename>_<step:06d>.vtu``, the index ``<basename>.pvd``.
+    append_after_time : float or None
+        ``None`` (default): start fresh, deleting an existing ``.pvd`` and all
+        ``<basename>_<digits>.vtu`` files. A float ``t`` [s]: restart mode; keep
+        the entries of an existing ``.pvd`` with timestep < ``t``, delete the
+        frame files of the others, and continue appending.
+    """
+
+    def __init__(self, out_dir: Path, basename: str = "particles", append_after_time: float | None = None):
+        super().__init__(out_dir, basename, append_after_time)
+
+    def write_frame(self, step: int, time: float, fields: dict[str, np.ndarray]) -> None:
+        """Write ``<basename>_<step>.vtu`` (vertex cells, point_data = fields) and rewrite the ``.pvd``.
+
+        ``fields`` must hold ``position`` (n, 3) [m]; all other entries are
+        point data of shape (n,) or (n, k) with dtypes kept (e.g. ``id``
+        int64, ``type`` int32, ``radius`` [m], ``v`` (n, 3) [m/s]).
+        Writing a step again replaces its file and index entry.
+        """
+        meshio = _meshio()
+        n, arrays = check_fields(fields)
+        points = arrays.pop("position")
+        cells = [("vertex", np.arange(n, dtype=np.int64).reshape(n, 1))]
+        self._write_mesh(step, time, meshio.Mesh(points, cells, point_data=arrays))
+
+
+class VtuContactWriter(_VtuSeries):
+    """Contact frames: ``contacts_<step:06d>.vtu`` plus ``contacts.pvd``, one VTK_LINE cell per
+    contact between its two ends (two points of its own each, so a frame needs no other file),
+    the contact's quantities as cell data. ``append_after_time``: as for
+    :class:`VtuParticleWriter`."""
+
+    def __init__(self, out_dir: Path, basename: str = "contacts", append_after_time: float | None = None):
+        super().__init__(out_dir, basename, append_after_time)
+
+    def write_frame(self, step: int, time: float, end_a: np.ndarray, end_b: np.ndarray,
+                    cell_fields: dict[str, np.ndarray]) -> None:
+        """Write the frame of ``step``: k lines from ``end_a`` (k, 3) to ``end_b`` (k, 3) [m]
+        (points 2 j and 2 j + 1 of line j); ``cell_fields``: arrays of shape (k,) or (k, c)
+        (dtypes kept), the cell data."""
+        meshio = _meshio()
+        a = np.asarray(end_a, float).reshape(-1, 3)
+        b = np.asarray(end_b, float).reshape(-1, 3)
+        k = len(a)
+        if b.shape != a.shape:
+            raise ValueError(f"end_b has shape {b.shape}, expected {a.shape}")
+        points = np.empty((2 * k, 3))
+        points[0::2] = a
+        points[1::2] = b
+        cells = [("line", np.arange(2 * k, dtype=np.int64).reshape(k, 2))]
+        data = {}
+        for name, arr in cell_fields.items():
+            v = np.ascontiguousarray(arr)
+            if v.ndim not in (1, 2) or v.shape[0] != k:
+                raise ValueError(f"cell field {name!r} must have shape ({k},) or ({k}, c), "
+                                 f"got {v.shape}")
+            data[name] = [v]
+        self._write_mesh(step, time, meshio.Mesh(points, cells, cell_data=data))
 
 
 # --------------------------------------------------------------------- walls
