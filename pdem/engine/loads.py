@@ -10,8 +10,8 @@ is written at (not averages). Both are collective.
 Wall loads. A contact with wall w gives particle i the force F_i and the torque T_i about its
 centre (pdem.core.forces.wall_forces: -R_i n x Ft plus the rolling torque). By Newton's third
 law the wall receives -F_i, and, since the contact exchanges no angular momentum with anything
-else, the torque -((x_i - P) x F_i + T_i) about any point P (Goldstein, Poole & Safko 2002,
-Classical Mechanics, 3rd ed., sec. 1.2). Summed over the wall's contacts:
+else, the torque -((x_i - P) x F_i + T_i) about any point P (pdem.core.walls.wall_load_terms).
+Summed over the wall's contacts:
 
     F_w = -sum_i F_i  [N],    T_w = -sum_i ((x_i - P_w) x F_i + T_i)  [N m]
 
@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pdem.core.walls import touching_walls
+from pdem.core.walls import touching_walls, wall_load_terms
 
 LOAD_SUFFIXES = ("fx", "fy", "fz", "tx", "ty", "tz")
 
@@ -48,13 +48,16 @@ def _sum_by_wall(wall: np.ndarray, gid: np.ndarray, terms: np.ndarray, named) ->
     """(n_named, 6): the sums of ``terms`` (k, 6) over the rows whose ``wall`` (k,) is each
     named wall, taken in the order of particle id ``gid`` (k,) (each particle has one entry per
     wall), so the same terms give the same bits however they were split over ranks."""
+    out = np.zeros((len(named), 6))
+    if len(wall) == 0:
+        return out
     order = np.lexsort((gid, wall))
     wall = wall[order]
     terms = terms[order]
-    out = np.zeros((len(named), 6))
     for j, (w, _) in enumerate(named):
-        lo, hi = np.searchsorted(wall, [w, w + 1])
-        out[j] = terms[lo:hi].sum(axis=0)
+        lo, hi = np.searchsorted(wall, (w, w + 1))
+        if hi > lo:
+            out[j] = terms[lo:hi].sum(axis=0)
     return out
 
 
@@ -65,33 +68,24 @@ def wall_loads(sim) -> np.ndarray:
     restored = sim.restored_wall_loads
     if restored is not None and restored[0] == sim.step:
         return np.array(restored[1], float).reshape(len(named), 6)
-    n = sim.n_owned
-    index = sim.wall_index
-    force = sim.wall_force
-    keep = np.isin(index, [w for w, _ in named]) & np.any(force != 0.0, axis=1)
-    rows = np.repeat(np.arange(n), np.diff(sim.wall_start))[keep]
-    wall = index[keep].astype(np.int64)
-    gid = sim.local["gid"][rows]
-    f = force[keep, :3]
-    lever = sim.local["position"][rows] - sim.walls.point[wall]
-    terms = np.concatenate([-f, -(np.cross(lever, f) + force[keep, 3:])], axis=1)
+    part = wall_load_terms(sim.local["position"], sim.local["gid"], sim.n_owned, sim.wall_start,
+                           sim.wall_index, sim.wall_force, sim.wall_geometry,
+                           sim.named_wall_mask)
     if sim.comm.size > 1:
-        pieces = sim.comm.gather((wall, gid, terms), root=0)
+        pieces = sim.comm.gather(part, root=0)
         loads = None
         if pieces is not None:
             loads = _sum_by_wall(*(np.concatenate([p[c] for p in pieces]) for c in range(3)),
                                  named)
         return sim.comm.bcast(loads, root=0)
-    return _sum_by_wall(wall, gid, terms, named)
+    return _sum_by_wall(*part, named)
 
 
 def wall_load_row(sim) -> dict:
     """The named walls' diagnostics columns with their values (collective; {} without)."""
     if not sim.named_walls:
         return {}
-    loads = wall_loads(sim)
-    return {f"wall_{name}_{s}": float(loads[j, c])
-            for j, (_, name) in enumerate(sim.named_walls) for c, s in enumerate(LOAD_SUFFIXES)}
+    return dict(zip(sim.wall_load_columns, wall_loads(sim).ravel().tolist()))
 
 
 # ------------------------------------------------------------------------- contact frame

@@ -92,7 +92,10 @@ class Simulation:
         self.domain_hi = model.domain_hi
         # walls with a name get force and torque columns in the diagnostics (pdem.engine.loads)
         self.named_walls = named_walls(scene)
-        self.diagnostic_columns = DIAGNOSTIC_COLUMNS + wall_load_columns(self.named_walls)
+        self.named_wall_mask = np.zeros(self.walls.count, bool)
+        self.named_wall_mask[[w for w, _ in self.named_walls]] = True
+        self.wall_load_columns = wall_load_columns(self.named_walls)
+        self.diagnostic_columns = DIAGNOSTIC_COLUMNS + self.wall_load_columns
         # (step, loads) of a checkpoint continued: the named walls' loads at its step, which
         # the forces restored with it do not give (pdem.engine.state.restore_bookkeeping)
         self.restored_wall_loads = None
