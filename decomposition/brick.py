@@ -9,11 +9,13 @@ intervals, coordinates below the first cut belong to the first brick and above t
 to the last one.  A slab decomposition along axis ``a`` over N ranks is the grid with N
 bricks along ``a`` and one along the others; its ranks are numbered along ``a``.
 
-The box is not periodic: a brick on the boundary has no neighbour beyond it, so the lower and
-the upper neighbour along an axis are always two different ranks, or one or none of them
-exists (one brick along the axis: none; two: one).  An axis in one part may have infinite
-outer bounds (nothing is ever cut or balanced along it).  Lengths are in the caller's units
-(pdem: m).
+Along a non-periodic axis a brick on the boundary has no neighbour beyond it, so the lower
+and the upper neighbour are two different ranks, or one or none of them exists (one brick
+along the axis: none; two: one).  Along a periodic axis (``periodic[a]``) the grid wraps: the
+first and the last brick are neighbours, so the lower and the upper neighbour may be the same
+rank (two bricks) or the rank itself (one brick); the outer cuts of a periodic axis must be
+finite, their distance is the period.  An axis in one part may have infinite outer bounds
+(nothing is ever cut or balanced along it).  Lengths are in the caller's units (pdem: m).
 """
 
 from __future__ import annotations
@@ -46,19 +48,29 @@ class BrickLayout:
     """Cut positions of a 3-D tensor grid of bricks (see the module docstring).
 
     ``cuts``: three arrays (x, y, z), each strictly increasing of shape (p_a + 1,).
+    ``periodic``: three booleans, the axes along which the grid wraps (default none).
     """
 
-    def __init__(self, cuts):
+    def __init__(self, cuts, periodic=(False, False, False)):
         cuts = list(cuts)
         if len(cuts) != 3:
             raise ValueError(f"a brick layout needs cuts for 3 axes, got {len(cuts)}")
         self.cuts = tuple(_axis_cuts(c, a) for a, c in enumerate(cuts))
         self.grid = tuple(int(c.size - 1) for c in self.cuts)
+        periodic = tuple(bool(p) for p in periodic)
+        if len(periodic) != 3:
+            raise ValueError(f"periodic needs 3 flags, got {len(periodic)}")
+        for a in range(3):
+            if periodic[a] and not np.all(np.isfinite(self.cuts[a])):
+                raise ValueError(f"axis {a}: a periodic axis needs finite outer cuts, "
+                                 f"got {self.cuts[a]}")
+        self.periodic = periodic
 
     @classmethod
-    def uniform(cls, grid, lo, hi) -> "BrickLayout":
+    def uniform(cls, grid, lo, hi, periodic=(False, False, False)) -> "BrickLayout":
         """Bricks of equal size: ``grid`` = (px, py, pz) parts between ``lo`` and ``hi`` (3,)."""
-        return cls([uniform_cuts(float(lo[a]), float(hi[a]), int(grid[a])) for a in range(3)])
+        return cls([uniform_cuts(float(lo[a]), float(hi[a]), int(grid[a])) for a in range(3)],
+                   periodic)
 
     @classmethod
     def slabs(cls, axis: int, cuts, lo=(-np.inf,) * 3, hi=(np.inf,) * 3) -> "BrickLayout":
@@ -86,6 +98,23 @@ class BrickLayout:
     def cut_axes(self) -> list[int]:
         """Axes cut into more than one part."""
         return [a for a in range(3) if self.grid[a] > 1]
+
+    @property
+    def ghost_axes(self) -> list[int]:
+        """Axes with ghost layers: those cut into more than one part, and the periodic ones."""
+        return [a for a in range(3) if self.grid[a] > 1 or self.periodic[a]]
+
+    def period(self, axis: int) -> float:
+        """The length of the box along ``axis`` (the period of a periodic axis)."""
+        return float(self.cuts[axis][-1] - self.cuts[axis][0])
+
+    def wraps(self, rank: int, axis: int, side: int) -> bool:
+        """Whether the neighbour of ``rank`` on ``side`` (-1, +1) along ``axis`` lies across the
+        periodic boundary (the rank's brick is the first or the last along a periodic axis)."""
+        if not self.periodic[axis]:
+            return False
+        i = self.index(rank)[axis]
+        return i == 0 if side < 0 else i == self.grid[axis] - 1
 
     def index(self, rank: int) -> tuple[int, int, int]:
         """Brick index (i, j, k) of ``rank``."""
@@ -125,36 +154,51 @@ class BrickLayout:
         return np.diff(self.cuts[axis])
 
     def neighbour(self, rank: int, axis: int, side: int):
-        """The rank next to ``rank`` along ``axis`` on ``side`` (-1 lower, +1 upper), or None."""
+        """The rank next to ``rank`` along ``axis`` on ``side`` (-1 lower, +1 upper), or None;
+        along a periodic axis always a rank (possibly ``rank`` itself)."""
         ijk = list(self.index(rank))
         ijk[axis] += side
-        if not 0 <= ijk[axis] < self.grid[axis]:
+        if self.periodic[axis]:
+            ijk[axis] %= self.grid[axis]
+        elif not 0 <= ijk[axis] < self.grid[axis]:
             return None
         return self.rank(*ijk)
 
     def neighbourhood(self, rank: int) -> list[int]:
         """Sorted ranks of the up to 26 bricks touching the brick of ``rank`` (face, edge or
-        corner), without ``rank`` itself."""
+        corner, across periodic boundaries too), without ``rank`` itself."""
         ijk = self.index(rank)
         out = set()
         for d in itertools.product((-1, 0, 1), repeat=3):
             n = [ijk[a] + d[a] for a in range(3)]
+            n = [n[a] % self.grid[a] if self.periodic[a] else n[a] for a in range(3)]
             if all(0 <= n[a] < self.grid[a] for a in range(3)):
                 out.add(self.rank(*n))
         out.discard(rank)
         return sorted(out)
 
+    def index_distance(self, ijk, index) -> np.ndarray:
+        """Per row and axis, how many bricks apart the brick indices ``ijk`` (n, 3) are from
+        ``index`` (3,), the short way round along periodic axes; int64, shape (n, 3)."""
+        d = np.abs(np.asarray(ijk, np.int64) - np.asarray(index, np.int64))
+        for a in range(3):
+            if self.periodic[a]:
+                d[:, a] = np.minimum(d[:, a], self.grid[a] - d[:, a])
+        return d
+
     def with_cuts(self, axis: int, cuts) -> "BrickLayout":
         """A copy with the cuts of ``axis`` replaced."""
-        return BrickLayout([cuts if a == axis else self.cuts[a] for a in range(3)])
+        return BrickLayout([cuts if a == axis else self.cuts[a] for a in range(3)],
+                           self.periodic)
 
     def __eq__(self, other) -> bool:
-        return isinstance(other, BrickLayout) and all(
-            np.array_equal(a, b) for a, b in zip(self.cuts, other.cuts))
+        return (isinstance(other, BrickLayout) and self.periodic == other.periodic and all(
+            np.array_equal(a, b) for a, b in zip(self.cuts, other.cuts)))
 
     def __repr__(self) -> str:
         cuts = ", ".join(np.array2string(c, precision=6) for c in self.cuts)
-        return f"BrickLayout(grid={self.grid}, cuts=({cuts}))"
+        wrap = f", periodic={self.periodic}" if any(self.periodic) else ""
+        return f"BrickLayout(grid={self.grid}, cuts=({cuts}){wrap})"
 
 
 def grid_cost(grid, lo, hi) -> float:
@@ -222,7 +266,15 @@ def choose_grid(lo, hi, size: int, min_width: float, axes=(0, 1, 2)) -> tuple[in
 
 def check_widths(layout: BrickLayout, min_width: float, what: str = "brick") -> None:
     """Raise ``DecompositionError`` if a brick of ``layout`` is narrower than ``min_width``
-    along a cut axis (ghosts would have to come from beyond the direct neighbours)."""
+    along a cut axis (ghosts would have to come from beyond the direct neighbours), or a
+    periodic axis is not longer than twice ``min_width`` (a row would reach a rank as two
+    images along one axis)."""
+    for a in range(3):
+        if layout.periodic[a] and not layout.period(a) > 2.0 * min_width:
+            raise DecompositionError(
+                f"periodic axis {a} is {layout.period(a):.6g} long, not longer than twice the "
+                f"ghost width {min_width:.6g}: a row would be a ghost of the same rank twice "
+                "along it (use a longer domain along that axis or a smaller ghost width)")
     for a in layout.cut_axes:
         cuts = layout.cuts[a]
         widths = np.diff(cuts)

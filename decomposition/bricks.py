@@ -23,6 +23,7 @@ from .slab import balanced_cuts, imbalance
 __all__ = ["BrickDecomposition"]
 
 _TAG_MIGRATE = 21
+_IMAGE_KEY = "__periodic_image__"
 
 
 class BrickDecomposition:
@@ -55,6 +56,7 @@ class BrickDecomposition:
         check_widths(layout, self.ghost_width, self._what)
         self._set_layout(layout)
         self._ghost_plan: GhostPlan | None = None
+        self._ghost_images = None
         self._n_owned: int | None = None
         self._needs_global_migration = False
 
@@ -63,8 +65,10 @@ class BrickDecomposition:
         self._bricks = layout
         self._index = np.array(layout.index(self.rank), dtype=np.int64)
         self._peers = layout.neighbourhood(self.rank)
-        self._stages = [(a, layout.neighbour(self.rank, a, -1), layout.neighbour(self.rank, a, 1))
-                        for a in layout.cut_axes]
+        self._stages = [(a, layout.neighbour(self.rank, a, -1), layout.neighbour(self.rank, a, 1),
+                         layout.wraps(self.rank, a, -1), layout.wraps(self.rank, a, 1))
+                        for a in layout.ghost_axes]
+        self._periodic = any(layout.periodic)
 
     @property
     def layout(self) -> BrickLayout:
@@ -128,7 +132,11 @@ class BrickDecomposition:
         else:
             _, py, pz = self._bricks.grid
             ijk = np.stack([owners // (py * pz), (owners // pz) % py, owners % pz], axis=1)
-            bad = np.flatnonzero(np.any(np.abs(ijk - self._index) > 1, axis=1))
+            if self._periodic:
+                far = self._bricks.index_distance(ijk, self._index) > 1
+            else:
+                far = np.abs(ijk - self._index) > 1
+            bad = np.flatnonzero(np.any(far, axis=1))
         fail = 1 if bad.size else 0
         flags = np.array(
             [fail, schema.checksum, -schema.checksum, -(self.rank if fail else self.size)],
@@ -237,17 +245,34 @@ class BrickDecomposition:
         """
         fields = list(fields)
         carried = fields if coordinate_key in fields else fields + [coordinate_key]
+        image_key = None
+        if self._periodic:
+            # the image counts travel with the rows (forwarded ghosts keep theirs), never in
+            # a refresh: they change only when the ghosts are built again
+            image_key = _IMAGE_KEY
+            n_rows = np.asarray(arrays[coordinate_key]).shape[0]
+            arrays = dict(arrays, **{image_key: np.zeros((n_rows, 3), np.int8)})
+            carried = carried + [image_key]
         schema = RowSchema.from_arrays(arrays, carried)
         n = schema.check(arrays, np.asarray(arrays[coordinate_key]).shape[0])
         lo, hi = self._bricks.bounds(self.rank)
         ghosts, stages = build_stages(self.comm, schema, arrays, coordinate_key, self._column,
-                                      self._stages, lo, hi, self.ghost_width)
+                                      self._stages, lo, hi, self.ghost_width, image_key)
         plan = GhostPlan(schema, stages, n, len(ghosts[coordinate_key]))
         if self._ghost_plan is not None:
             self._ghost_plan.close()
         self._ghost_plan = plan
         self._n_owned = n
+        self._ghost_images = ghosts[image_key] if image_key is not None else None
         return {f: ghosts[f] for f in fields}
+
+    @property
+    def ghost_images(self) -> np.ndarray | None:
+        """Periods crossed by each ghost row of the last ``build_ghosts``, int8 (n_ghost, 3),
+        when an axis is periodic (else None): the row's image, in this rank's frame, is its
+        coordinates plus ``ghost_images * period`` (``layout.period(a)`` per axis); 0 along
+        non-periodic axes."""
+        return self._ghost_images
 
     def refresh_ghosts(self, arrays: dict, fields: list, out: dict) -> None:
         """Re-send the current values of ``fields`` along the last ghost plan; write them into ``out``.

@@ -8,7 +8,9 @@ Both classes expose the same small API used by the decomposition code:
 * buffer collectives on numpy arrays (``allreduce_array``, ``alltoallv``);
 * point-to-point neighbour exchanges on contiguous numpy buffers
   (``exchange`` when the receiver does not know the message size,
-  ``exchange_into`` when it does).  These use the upper-case mpi4py buffer
+  ``exchange_into`` when it does), and routed ones (``exchange_routes``,
+  ``persistent_routes``) whose messages are told apart by tag, so that two
+  may go to the same peer or a rank may send to itself (periodic ghosts).  These use the upper-case mpi4py buffer
   methods (Isend / Mprobe+Mrecv / Irecv / Waitall): exactly one message per
   peer per call and no pickling.
 
@@ -183,6 +185,49 @@ class SelfComm:
     ) -> "PersistentExchange":
         """A reusable ``exchange_into`` over fixed buffers (see MpiComm.persistent_exchange)."""
         return PersistentExchange(lambda: self.exchange_into(sends, recvs, tag), lambda: None)
+
+    # -- routed messages (several per peer, told apart by tag) ---------------------
+    def exchange_routes(self, sends: list, recvs: list, tag: int = 14) -> list:
+        """Messages of unknown length told apart by tag: ``sends`` = [(dest, offset, array)],
+        ``recvs`` = [(source, offset)]; message (dest, offset) carries tag ``tag + offset``.
+        Returns the received bytes (uint8 arrays) in ``recvs`` order. For SelfComm every peer
+        is rank 0 and each receive takes a copy of the send of the same offset."""
+        by_offset = _self_routes(sends)
+        out = []
+        for src, off in recvs:
+            if src != 0:
+                raise ValueError(f"SelfComm cannot exchange with rank {src}")
+            out.append(_as_bytes(by_offset[off]).copy())
+        return out
+
+    def persistent_routes(self, sends: list, recvs: list, tag: int = 15) -> "PersistentExchange":
+        """A reusable routed exchange over fixed buffers: ``sends`` = [(dest, offset, buf)],
+        ``recvs`` = [(source, offset, buf)], each receive buffer of exactly the size of the
+        message of its offset (see MpiComm.persistent_routes)."""
+        by_offset = _self_routes(sends)
+        pairs = []
+        for src, off, dst in recvs:
+            if src != 0:
+                raise ValueError(f"SelfComm cannot exchange with rank {src}")
+            pairs.append((_as_bytes(by_offset[off]), dst.reshape(-1).view(np.uint8)))
+
+        def run():
+            for src, dst in pairs:
+                dst[...] = src
+
+        return PersistentExchange(run, lambda: None)
+
+
+def _self_routes(sends: list) -> dict:
+    """{offset: array} of a SelfComm's routed sends (all to rank 0, one per offset)."""
+    out = {}
+    for dest, off, arr in sends:
+        if dest != 0:
+            raise ValueError(f"SelfComm cannot exchange with rank {dest}")
+        if off in out:
+            raise ValueError(f"two routed messages to rank 0 with tag offset {off}")
+        out[off] = arr
+    return out
 
 
 class PersistentExchange:
@@ -362,10 +407,39 @@ class MpiComm:
         """``exchange_into`` over fixed buffers as MPI persistent requests (``Recv_init`` /
         ``Send_init``, then ``Startall`` + ``Waitall`` per call): the per-step ghost refresh
         skips building the requests each time. ``close()`` frees them."""
-        MPI = self._MPI
         _check_same_peers("persistent_exchange", sends, recvs)
-        reqs = [self.comm.Recv_init([recvs[p], MPI.BYTE], source=p, tag=tag) for p in recvs]
-        reqs += [self.comm.Send_init([sends[p], MPI.BYTE], dest=p, tag=tag) for p in sends]
+        return self.persistent_routes([(p, 0, sends[p]) for p in sends],
+                                      [(p, 0, recvs[p]) for p in recvs], tag)
+
+    def exchange_routes(self, sends: list, recvs: list, tag: int = 14) -> list:
+        """Messages of unknown length told apart by tag, so that two may go to the same peer
+        (or to this rank itself): ``sends`` = [(dest, offset, array)], ``recvs`` = [(source,
+        offset)], message (dest, offset) with tag ``tag + offset``. ``Isend`` of each send,
+        ``Mprobe`` + ``Mrecv`` of each receive, ``Waitall``. Returns the received bytes (uint8
+        arrays) in ``recvs`` order."""
+        MPI = self._MPI
+        bufs = [(int(d), int(off), _as_bytes(a)) for d, off, a in sends]
+        reqs = [self.comm.Isend([b, MPI.BYTE], dest=d, tag=tag + off) for d, off, b in bufs]
+        out = []
+        status = MPI.Status()
+        for src, off in recvs:
+            msg = self.comm.Mprobe(source=int(src), tag=tag + int(off), status=status)
+            raw = np.empty(status.Get_count(MPI.BYTE), dtype=np.uint8)
+            msg.Recv([raw, MPI.BYTE])
+            out.append(raw)
+        MPI.Request.Waitall(reqs)
+        return out
+
+    def persistent_routes(self, sends: list, recvs: list, tag: int = 15) -> "PersistentExchange":
+        """A routed exchange over fixed buffers as MPI persistent requests: ``sends`` = [(dest,
+        offset, buf)], ``recvs`` = [(source, offset, buf)] (C-contiguous, each receive buffer
+        of exactly its message's size), tag ``tag + offset``; ``run()`` starts and completes
+        them all, ``close()`` frees them."""
+        MPI = self._MPI
+        reqs = [self.comm.Recv_init([b, MPI.BYTE], source=int(s), tag=tag + int(off))
+                for s, off, b in recvs]
+        reqs += [self.comm.Send_init([b, MPI.BYTE], dest=int(d), tag=tag + int(off))
+                 for d, off, b in sends]
 
         def run():
             MPI.Prequest.Startall(reqs)

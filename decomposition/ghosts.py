@@ -9,6 +9,14 @@ width on every side, axis by axis) holds it, exactly once: the stages follow the
 order, so there is one path from the owner to each such rank. A slab decomposition has one
 stage.
 
+Along a periodic axis every rank has both neighbours, the grid wrapping round (with two bricks
+both are the same rank, with one the rank itself): a row near the lower face of the first
+brick goes to the last one, and so on. Coordinates travel unchanged; what crossed the
+periodic boundary is recorded per ghost row as an image count (``build_stages``), from which
+the receiver forms the row's image, coordinates plus image times the period. Messages are
+keyed by side and direction (tags), not by peer, so the same peer, or the rank itself, may be
+on both sides.
+
 Ghost rows are laid out stage after stage; in each stage the rows from the lower neighbour
 come first, then those from the upper one, each in the sender's order (its owned rows in owned
 order, then the ghost rows it forwards in ghost order). :class:`GhostPlan` remembers who sends
@@ -26,24 +34,45 @@ import numpy as np
 
 from .pack import HEADER_BYTES, RowSchema
 
-__all__ = ["GhostPlan", "Stage", "build_stages"]
+__all__ = ["GhostPlan", "Side", "Stage", "build_stages"]
 
-_TAG_GHOST_BUILD = 22
-_TAG_GHOST_REFRESH = 30  # + stage number
+_TAG_GHOST_BUILD = 40    # + 2 stage + direction (Side.send_offset)
+_TAG_GHOST_REFRESH = 50  # + 2 stage + direction
+
+
+@dataclass
+class Side:
+    """One side of a stage: the neighbour there, the rows sent to it (``own``: indices of
+    owned rows, ``fwd``: indices of ghost rows of earlier stages), the count and the offset in
+    the ghost arrays of the rows received from it, and whether it lies across the periodic
+    boundary (``wrap``)."""
+
+    side: int
+    peer: int
+    own: np.ndarray
+    fwd: np.ndarray
+    recv_count: int
+    recv_offset: int
+    wrap: bool
+
+    def send_offset(self, number: int) -> int:
+        """Tag offset of what this rank sends to this side in stage ``number``: a message
+        travels down (to a lower neighbour) or up, and the receiver takes it from the opposite
+        side, so two messages to one peer (two bricks along a periodic axis) or to this rank
+        itself (one brick) are told apart."""
+        return 2 * number + (0 if self.side < 0 else 1)
+
+    def recv_offset_tag(self, number: int) -> int:
+        """Tag offset of what this rank receives from this side in stage ``number``."""
+        return 2 * number + (1 if self.side < 0 else 0)
 
 
 @dataclass
 class Stage:
-    """One stage: its axis and, per peer (lower neighbour first), the rows sent to it
-    (``own``: indices of owned rows, ``fwd``: indices of ghost rows of earlier stages) and the
-    count and the offset in the ghost arrays of the rows received from it."""
+    """One stage: its axis and its sides (lower first)."""
 
     axis: int
-    peers: list
-    own: dict
-    fwd: dict
-    recv_count: dict
-    recv_offset: dict
+    sides: list
 
 
 def _close_exchanges(exchanges: list) -> None:
@@ -65,45 +94,59 @@ def _pack(schema: RowSchema, owned: dict, own_rows, ghosts: dict, fwd_rows) -> n
 
 
 def build_stages(comm, schema: RowSchema, owned: dict, coordinate_key: str, column, spec,
-                 lo, hi, ghost_width: float):
+                 lo, hi, ghost_width: float, image_key: str | None = None):
     """Exchange the ghosts stage by stage; return (ghost arrays by field name, [Stage]).
 
     ``schema``: the fields to send, ``coordinate_key`` among them. ``column(coords, axis)``:
     one axis of a coordinate array. ``spec``: (axis, lower neighbour or None, upper neighbour
-    or None) per stage. ``lo``, ``hi``: the corners of this rank's brick, (3,) each. A row is
-    sent to the lower neighbour when ``x - lo[axis] <= ghost_width``, to the upper one when
-    ``hi[axis] - x <= ghost_width``.
+    or None, lower side wraps, upper side wraps) per stage. ``lo``, ``hi``: the corners of
+    this rank's brick, (3,) each. A row is sent to the lower neighbour when ``x - lo[axis] <=
+    ghost_width``, to the upper one when ``hi[axis] - x <= ghost_width``.
+
+    Coordinates travel unchanged. ``image_key``: a field of ``schema`` (int8, shape (3,),
+    zero for the owned rows) counting periods: a row received across the periodic boundary
+    of an axis gets -1 (from below: its image lies one period lower) or +1 there, and keeps
+    what earlier stages gave it, so the image of a ghost is ``coordinates + image * period``.
+    Deciding what to send along ``axis`` reads only that coordinate, whose image is still 0
+    (an axis has one stage), so the raw coordinates serve.
     """
     gw = float(ghost_width)
     ghosts = {s.name: np.empty((0, *s.trailing), dtype=s.dtype) for s in schema.specs}
     stages = []
-    for number, (axis, lower, upper) in enumerate(spec):
+    for number, (axis, lower, upper, wrap_lower, wrap_upper) in enumerate(spec):
         xo = column(owned[coordinate_key], axis)
         xg = column(ghosts[coordinate_key], axis)
-        peers = [p for p in (lower, upper) if p is not None]
-        own, fwd, sends = {}, {}, {}
-        for p, side in ((lower, -1), (upper, 1)):
+        sides = []
+        for p, side, wrap in ((lower, -1, wrap_lower), (upper, 1, wrap_upper)):
             if p is None:
                 continue
             if side < 0:
                 mo, mg = (xo - lo[axis]) <= gw, (xg - lo[axis]) <= gw
             else:
                 mo, mg = (hi[axis] - xo) <= gw, (hi[axis] - xg) <= gw
-            own[p] = np.flatnonzero(mo).astype(np.int64)
-            fwd[p] = np.flatnonzero(mg).astype(np.int64)
-            sends[p] = _pack(schema, owned, own[p], ghosts, fwd[p])
-        recv = comm.exchange(sends, np.uint8, (), tag=_TAG_GHOST_BUILD + number) if peers else {}
-        counts, offsets, parts = {}, {}, []
+            sides.append(Side(side, int(p), np.flatnonzero(mo).astype(np.int64),
+                              np.flatnonzero(mg).astype(np.int64), 0, 0, bool(wrap)))
+        sends = [(sd.peer, sd.send_offset(number), _pack(schema, owned, sd.own, ghosts, sd.fwd))
+                 for sd in sides]
+        recv = (comm.exchange_routes(sends, [(sd.peer, sd.recv_offset_tag(number))
+                                             for sd in sides], tag=_TAG_GHOST_BUILD)
+                if sides else [])
+        parts = []
         off = len(ghosts[coordinate_key])
-        for p in peers:
-            m, views = schema.unpack(recv[p])
-            counts[p], offsets[p] = m, off
+        for sd, raw in zip(sides, recv):
+            m, views = schema.unpack(raw)
+            sd.recv_count, sd.recv_offset = m, off
             off += m
             parts.append(views)
         if parts:
             ghosts = {s.name: np.concatenate([ghosts[s.name]] + [v[k] for v in parts], axis=0)
                       for k, s in enumerate(schema.specs)}
-        stages.append(Stage(axis, peers, own, fwd, counts, offsets))
+        if image_key is not None:
+            for sd in sides:
+                if sd.wrap and sd.recv_count:
+                    rows = slice(sd.recv_offset, sd.recv_offset + sd.recv_count)
+                    ghosts[image_key][rows, axis] += np.int8(sd.side)
+        stages.append(Stage(axis, sides))
     return ghosts, stages
 
 
@@ -115,14 +158,14 @@ class GhostPlan:
         self.stages = stages
         self.n_owned = n_owned
         self.n_ghost = n_ghost
-        # byte buffers sized for all build fields, per (stage, peer); subsets use prefixes
+        # byte buffers sized for all build fields, per (stage, side); subsets use prefixes
         self.send_bufs, self.recv_bufs = {}, {}
         for k, st in enumerate(stages):
-            for p in st.peers:
-                m = len(st.own[p]) + len(st.fwd[p])
-                self.send_bufs[k, p] = np.empty(schema.nbytes(m, header=False), np.uint8)
-                self.recv_bufs[k, p] = np.empty(schema.nbytes(st.recv_count[p], header=False),
-                                                np.uint8)
+            for sd in st.sides:
+                m = len(sd.own) + len(sd.fwd)
+                self.send_bufs[k, sd.side] = np.empty(schema.nbytes(m, header=False), np.uint8)
+                self.recv_bufs[k, sd.side] = np.empty(schema.nbytes(sd.recv_count, header=False),
+                                                      np.uint8)
         self._cache = {}
         self._bound = {}
         # prepared exchanges hold MPI persistent requests, which must be freed while MPI is up:
@@ -160,22 +203,23 @@ class GhostPlan:
         bound = []
         for k, st in enumerate(self.stages):
             packs, unpacks = [], []
-            for p in st.peers:
-                a, b = len(st.own[p]), len(st.fwd[p])
-                for s, view in zip(sub.specs, sviews[k, p]):
+            for sd in st.sides:
+                a, b = len(sd.own), len(sd.fwd)
+                for s, view in zip(sub.specs, sviews[k, sd.side]):
                     if a:
-                        packs.append((arrays[s.name], st.own[p], view[:a]))
+                        packs.append((arrays[s.name], sd.own, view[:a]))
                     if b:
-                        packs.append((out[s.name], st.fwd[p], view[a:]))
-                off, m = st.recv_offset[p], st.recv_count[p]
+                        packs.append((out[s.name], sd.fwd, view[a:]))
+                off, m = sd.recv_offset, sd.recv_count
                 if m:
                     unpacks += [(view, out[s.name][off: off + m])
-                                for s, view in zip(sub.specs, rviews[k, p])]
+                                for s, view in zip(sub.specs, rviews[k, sd.side])]
             exchange = None
-            if st.peers:
-                exchange = comm.persistent_exchange({p: sends[k, p] for p in st.peers},
-                                                    {p: recvs[k, p] for p in st.peers},
-                                                    tag=_TAG_GHOST_REFRESH + k)
+            if st.sides:
+                exchange = comm.persistent_routes(
+                    [(sd.peer, sd.send_offset(k), sends[k, sd.side]) for sd in st.sides],
+                    [(sd.peer, sd.recv_offset_tag(k), recvs[k, sd.side]) for sd in st.sides],
+                    tag=_TAG_GHOST_REFRESH)
                 self._exchanges.append(exchange)
             bound.append((packs, exchange, unpacks))
         self._bound[fields] = (bound, [(f, arrays[f], out[f]) for f in fields])
@@ -188,19 +232,20 @@ class GhostPlan:
 
     def for_fields(self, fields: tuple):
         """Cached (subschema, send buffers, recv buffers, send views, recv views) for
-        ``fields``, each keyed by (stage, peer)."""
+        ``fields``, each keyed by (stage, side)."""
         hit = self._cache.get(fields)
         if hit is not None:
             return hit
         sub = self.schema.subset(fields)
         sends, recvs, sviews, rviews = {}, {}, {}, {}
         for k, st in enumerate(self.stages):
-            for p in st.peers:
-                ms, mr = len(st.own[p]) + len(st.fwd[p]), st.recv_count[p]
-                sends[k, p] = self.send_bufs[k, p][: sub.nbytes(ms, header=False)]
-                recvs[k, p] = self.recv_bufs[k, p][: sub.nbytes(mr, header=False)]
-                sviews[k, p] = sub.views(sends[k, p], ms, header=False)
-                rviews[k, p] = sub.views(recvs[k, p], mr, header=False)
+            for sd in st.sides:
+                key = k, sd.side
+                ms, mr = len(sd.own) + len(sd.fwd), sd.recv_count
+                sends[key] = self.send_bufs[key][: sub.nbytes(ms, header=False)]
+                recvs[key] = self.recv_bufs[key][: sub.nbytes(mr, header=False)]
+                sviews[key] = sub.views(sends[key], ms, header=False)
+                rviews[key] = sub.views(recvs[key], mr, header=False)
         hit = (sub, sends, recvs, sviews, rviews)
         self._cache[fields] = hit
         return hit
