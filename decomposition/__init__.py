@@ -18,7 +18,8 @@ Public names:
 
 from .brick import BrickLayout, choose_grid, grid_cost
 from .bricks import BrickDecomposition
-from .comm import MpiComm, SelfComm, launcher_size, world_comm
+from .comm import MpiComm, SelfComm
+from .launch import launcher_size, world_comm
 from .errors import DecompositionError, LauncherMismatchError, MigrationError
 from .pack import FieldSpec, RowSchema
 from .slab import SlabLayout, balanced_cuts, imbalance, max_ranks, uniform_cuts

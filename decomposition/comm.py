@@ -14,43 +14,23 @@ Both classes expose the same small API used by the decomposition code:
   methods (Isend / Mprobe+Mrecv / Irecv / Waitall): exactly one message per
   peer per call and no pickling.
 
-mpi4py is imported lazily, only when an ``MpiComm`` is created (or when
-``world_comm`` decides that MPI is needed), so ``import decomposition`` works
-on machines without MPI.
+mpi4py is imported lazily, only when an ``MpiComm`` is created, so ``import
+decomposition`` works on machines without MPI. Which of the two a job gets is
+decided by :func:`decomposition.launch.world_comm`.
 """
 
 from __future__ import annotations
 
-import os
-import shutil
 import sys
 from typing import Any
 
 import numpy as np
 
-from .errors import LauncherMismatchError
 
-__all__ = [
-    "SelfComm",
-    "MpiComm",
-    "world_comm",
-    "launcher_size",
-    "LAUNCHER_ENV_VARS",
-]
+__all__ = ["SelfComm", "MpiComm"]
 
 _OPS = ("sum", "max", "min")
 
-#: Environment variables whose presence means "some MPI launcher started us".
-LAUNCHER_ENV_VARS = (
-    "OMPI_COMM_WORLD_SIZE",
-    "OMPI_COMM_WORLD_RANK",
-    "PMI_SIZE",
-    "PMI_RANK",
-    "PMIX_RANK",
-    "PMIX_NAMESPACE",
-    "MPI_LOCALNRANKS",
-    "HYDRA_CONTROL_FD",
-)
 
 
 def _check_op(op: str) -> str:
@@ -156,13 +136,9 @@ class SelfComm:
         me).  Received arrays have dtype ``recv_dtype`` and shape
         ``(m, *recv_trailing_shape)``.  For SelfComm the only legal peer is 0.
         """
-        out = {}
-        for p in _peers_sorted(sends):
-            if p != 0:
-                raise ValueError(f"SelfComm cannot exchange with rank {p}")
-            raw = _as_bytes(sends[p])
-            out[p] = _bytes_to_array(raw.copy(), recv_dtype, recv_trailing_shape)
-        return out
+        peers = _peers_sorted(sends)
+        raws = self.exchange_routes([(p, 0, sends[p]) for p in peers], [(p, 0) for p in peers])
+        return {p: _bytes_to_array(r, recv_dtype, recv_trailing_shape) for p, r in zip(peers, raws)}
 
     def exchange_into(
         self, sends: dict[int, np.ndarray], recvs: dict[int, np.ndarray], tag: int = 12
@@ -189,27 +165,14 @@ class SelfComm:
     # -- routed messages (several per peer, told apart by tag) ---------------------
     def exchange_routes(self, sends: list, recvs: list, tag: int = 14) -> list:
         """Messages of unknown length told apart by tag: ``sends`` = [(dest, offset, array)],
-        ``recvs`` = [(source, offset)]; message (dest, offset) carries tag ``tag + offset``.
-        Returns the received bytes (uint8 arrays) in ``recvs`` order. For SelfComm every peer
-        is rank 0 and each receive takes a copy of the send of the same offset."""
-        by_offset = _self_routes(sends)
-        out = []
-        for src, off in recvs:
-            if src != 0:
-                raise ValueError(f"SelfComm cannot exchange with rank {src}")
-            out.append(_as_bytes(by_offset[off]).copy())
-        return out
+        ``recvs`` = [(source, offset)] (see MpiComm.exchange_routes); every peer is rank 0,
+        each receive a copy of the send of its offset. Returns uint8 arrays in recvs order."""
+        return [_as_bytes(a).copy() for a in _self_routes(sends, recvs)]
 
     def persistent_routes(self, sends: list, recvs: list, tag: int = 15) -> "PersistentExchange":
-        """A reusable routed exchange over fixed buffers: ``sends`` = [(dest, offset, buf)],
-        ``recvs`` = [(source, offset, buf)], each receive buffer of exactly the size of the
-        message of its offset (see MpiComm.persistent_routes)."""
-        by_offset = _self_routes(sends)
-        pairs = []
-        for src, off, dst in recvs:
-            if src != 0:
-                raise ValueError(f"SelfComm cannot exchange with rank {src}")
-            pairs.append((_as_bytes(by_offset[off]), dst.reshape(-1).view(np.uint8)))
+        """A reusable routed exchange over fixed buffers (see MpiComm.persistent_routes)."""
+        pairs = [(_as_bytes(a), r[2].reshape(-1).view(np.uint8))
+                 for a, r in zip(_self_routes(sends, recvs), recvs)]
 
         def run():
             for src, dst in pairs:
@@ -218,16 +181,16 @@ class SelfComm:
         return PersistentExchange(run, lambda: None)
 
 
-def _self_routes(sends: list) -> dict:
-    """{offset: array} of a SelfComm's routed sends (all to rank 0, one per offset)."""
-    out = {}
+def _self_routes(sends: list, recvs: list) -> list:
+    """The send array each routed receive of a SelfComm gets (matched by tag offset)."""
+    by_offset = {}
     for dest, off, arr in sends:
-        if dest != 0:
-            raise ValueError(f"SelfComm cannot exchange with rank {dest}")
-        if off in out:
-            raise ValueError(f"two routed messages to rank 0 with tag offset {off}")
-        out[off] = arr
-    return out
+        if dest != 0 or off in by_offset:
+            raise ValueError(f"SelfComm cannot send to rank {dest} with tag offset {off}")
+        by_offset[off] = arr
+    if any(r[0] != 0 for r in recvs):
+        raise ValueError(f"SelfComm cannot receive from {[r[0] for r in recvs]}")
+    return [by_offset[r[1]] for r in recvs]
 
 
 class PersistentExchange:
@@ -369,19 +332,10 @@ class MpiComm:
         symmetric.  Received arrays have dtype ``recv_dtype`` and shape
         ``(m, *recv_trailing_shape)``.
         """
-        MPI = self._MPI
         peers = _peers_sorted(sends)
-        bufs = [_as_bytes(sends[p]) for p in peers]
-        reqs = [self.comm.Isend([b, MPI.BYTE], dest=p, tag=tag) for p, b in zip(peers, bufs)]
-        out = {}
-        status = MPI.Status()
-        for p in peers:
-            msg = self.comm.Mprobe(source=p, tag=tag, status=status)
-            raw = np.empty(status.Get_count(MPI.BYTE), dtype=np.uint8)
-            msg.Recv([raw, MPI.BYTE])
-            out[p] = _bytes_to_array(raw, recv_dtype, recv_trailing_shape)
-        MPI.Request.Waitall(reqs)
-        return out
+        raws = self.exchange_routes([(p, 0, sends[p]) for p in peers], [(p, 0) for p in peers],
+                                    tag)
+        return {p: _bytes_to_array(r, recv_dtype, recv_trailing_shape) for p, r in zip(peers, raws)}
 
     def exchange_into(
         self, sends: dict[int, np.ndarray], recvs: dict[int, np.ndarray], tag: int = 12
@@ -452,95 +406,3 @@ class MpiComm:
             reqs.clear()
 
         return PersistentExchange(run, close)
-
-
-# ---------------------------------------------------------------------------
-# world_comm and launcher-mismatch detection
-# ---------------------------------------------------------------------------
-
-
-def _env_int(env, name: str) -> int | None:
-    try:
-        return int(env[name])
-    except (KeyError, ValueError):
-        return None
-
-
-def launcher_size(env=None) -> int | None:
-    """Number of processes an MPI launcher claims to have started, from the environment.
-
-    Looks at Open MPI (``OMPI_COMM_WORLD_SIZE``), MPICH/Hydra and other PMI
-    launchers (``PMI_SIZE``, ``MPI_LOCALNRANKS``) and Slurm
-    (``SLURM_STEP_NUM_TASKS`` / ``SLURM_NTASKS``, only when PMI/PMIx variables
-    show that srun launched us as an MPI task).  Returns ``None`` when no
-    launcher variable is present, else the largest size found (>= 1).
-    """
-    env = os.environ if env is None else env
-    if not any(k in env for k in LAUNCHER_ENV_VARS):
-        return None
-    sizes = [1]
-    for name in ("OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "MPI_LOCALNRANKS"):
-        v = _env_int(env, name)
-        if v is not None:
-            sizes.append(v)
-    pmi_present = any(k in env for k in ("PMI_RANK", "PMI_SIZE", "PMIX_RANK", "PMIX_NAMESPACE"))
-    if pmi_present:
-        v = _env_int(env, "SLURM_STEP_NUM_TASKS")
-        if v is None:
-            v = _env_int(env, "SLURM_NTASKS")
-        if v is not None:
-            sizes.append(v)
-    return max(sizes)
-
-
-def _mismatch_message(expected: int, MPI) -> str:
-    try:
-        lib = MPI.Get_library_version().strip().splitlines()[0].strip()
-    except Exception:  # pragma: no cover - extremely old MPI
-        lib = "<unknown>"
-    venv_mpiexec = os.path.join(os.path.dirname(sys.executable), "mpiexec")
-    return (
-        f"MPI launcher/library mismatch: the environment says a launcher started {expected} "
-        f"processes, but MPI_COMM_WORLD has size 1 in this process.\n"
-        f"  mpi4py uses: {lib}\n"
-        f"  mpirun on PATH: {shutil.which('mpirun')}\n"
-        f"  mpiexec on PATH: {shutil.which('mpiexec')}\n"
-        "The mpirun/mpiexec on PATH belongs to a different MPI than the one mpi4py uses, "
-        "so every process would run as a separate one-rank job.\n"
-        "Use the mpiexec from the same environment as this Python, e.g.\n"
-        "  $(python -c 'import sys,os;print(os.path.join(os.path.dirname(sys.executable),"
-        "\"mpiexec\"))') -n N python ...\n"
-        f"  (here: {venv_mpiexec})"
-    )
-
-
-def world_comm() -> SelfComm | MpiComm:
-    """Return the communicator for this job: ``MpiComm`` if it has > 1 rank, else ``SelfComm``.
-
-    Cheap path: if no launcher environment variable is present and
-    ``PDEM_FORCE_MPI`` is unset, mpi4py is not imported at all.  Otherwise
-    mpi4py is imported (initialising MPI); if the launcher claims several
-    processes but ``MPI_COMM_WORLD.size == 1``, ``LauncherMismatchError`` is
-    raised (the launcher belongs to a different MPI implementation).
-    """
-    expected = launcher_size()
-    force = bool(os.environ.get("PDEM_FORCE_MPI"))
-    if expected is None and not force:
-        return SelfComm()
-    try:
-        from mpi4py import MPI
-    except ImportError as exc:
-        if expected is not None and expected > 1:
-            raise LauncherMismatchError(
-                f"an MPI launcher started {expected} processes but mpi4py cannot be imported "
-                f"({exc}); every process would run as a separate one-rank job"
-            ) from exc
-        if force:
-            raise
-        return SelfComm()
-    size = MPI.COMM_WORLD.Get_size()
-    if size == 1 and expected is not None and expected > 1:
-        raise LauncherMismatchError(_mismatch_message(expected, MPI))
-    if size > 1:
-        return MpiComm(MPI.COMM_WORLD)
-    return SelfComm()

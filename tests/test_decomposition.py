@@ -54,7 +54,7 @@ def test_package_never_imports_pdem_and_mpi4py_only_lazily():
 
 
 def _clean_env(**extra):
-    env = {k: v for k, v in os.environ.items() if k not in dc.comm.LAUNCHER_ENV_VARS and not k.startswith(("PMI", "OMPI_", "PMIX", "SLURM", "HYDRA"))}
+    env = {k: v for k, v in os.environ.items() if k not in dc.launch.LAUNCHER_ENV_VARS and not k.startswith(("PMI", "OMPI_", "PMIX", "SLURM", "HYDRA"))}
     env.pop("PDEM_FORCE_MPI", None)
     env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
     env.update(extra)
