@@ -66,7 +66,7 @@ def main() -> int:
                   loc["radius"], loc["mass"], loc["material"], sim.params, sim.contact.normal_id,
                   sim.contact.tangential_id, sim.contact.rolling_id, sim.dt, sim.pair_hist,
                   sim.pair_force, sim.pair_torque, sim.pair_roll, sim.pair_touch,
-                  sim.pair_scratch, sim.n_owned)
+                  sim.pair_scratch, sim.n_owned, sim.pair_shift)
 
     contacts = call(kernel.pair_forces)[0]
     for fn in versions.values():

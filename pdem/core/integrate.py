@@ -60,6 +60,21 @@ def kick(n_owned, dt, vel, force, mass, omega, torque, inertia, rotation):
 
 
 @njit(cache=True)
+def hold_fixed(fixed_rows, force, torque, rotation):
+    """Zero the force and torque of the fixed rows (fixed_rows (k,) int64 owned row indices;
+    force, torque (n_owned, 3) [N], [N m]): a fixed particle, at rest, then keeps v = 0,
+    omega = 0 and x exactly through ``kick_drift`` and ``kick`` (x + dt 0 = x), while the
+    contact forces it exerts on its partners are computed as for any particle."""
+    for k in range(fixed_rows.shape[0]):
+        i = fixed_rows[k]
+        for c in range(3):
+            force[i, c] = 0.0
+        if rotation:
+            for c in range(3):
+                torque[i, c] = 0.0
+
+
+@njit(cache=True)
 def kinetic_energy_stats(n_owned, vel, mass, omega, inertia, rotation):
     """Per-rank partials: (max KE [J], row of the max, total KE [J]); KE = m v^2/2 + I w^2/2."""
     best = -1.0

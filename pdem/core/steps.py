@@ -15,7 +15,7 @@ from numba import njit
 
 from pdem.core.contact import pair_forces
 from pdem.core.forces import accumulate_forces, wall_forces
-from pdem.core.integrate import kick, kick_drift
+from pdem.core.integrate import hold_fixed, kick, kick_drift
 
 # what ended a call of quiet_steps
 STEPS_DONE = 0          # n_max whole steps
@@ -29,10 +29,12 @@ def quiet_steps(n_max, dt, half_skin_sq, max_overlap_ratio, last_ratio, n_owned,
                 params, normal_id, tangential_id, rolling_id, pair_lo, pair_hi, pair_hist,
                 pair_force, pair_torque, pair_roll, pair_touch, pair_scratch, wall_start,
                 wall_index, wall_geom, wall_hist, wall_force, adj_start, adj_pair, adj_mid,
-                gravity):
+                gravity, pair_shift, fixed_rows):
     """Up to ``n_max`` steps: kick-drift (pdem.core.integrate), pair forces (pdem.core.contact),
     wall forces and accumulation (pdem.core.forces), second kick, on the arrays of a rank whose
-    local rows are all owned (shapes as in those kernels; half_skin_sq = (skin / 2)^2 [m^2], the
+    local rows are all owned (shapes as in those kernels, pair_shift (0, 3): no periodic axis,
+    whose ghosts would need a refresh every step; fixed_rows: owned rows held at rest,
+    pdem.core.integrate.hold_fixed; half_skin_sq = (skin / 2)^2 [m^2], the
     rebuild threshold on the squared displacement; last_ratio: the overlap ratio of the forces in
     ``force``).
 
@@ -56,13 +58,14 @@ def quiet_steps(n_max, dt, half_skin_sq, max_overlap_ratio, last_ratio, n_owned,
         contacts, pratio = pair_forces(pair_lo, pair_hi, pos, vel, omega, radius, mass, mat,
                                        params, normal_id, tangential_id, rolling_id, dt,
                                        pair_hist, pair_force, pair_torque, pair_roll,
-                                       pair_touch, pair_scratch, n_owned)
+                                       pair_touch, pair_scratch, n_owned, pair_shift)
         wall_contacts, wratio = wall_forces(n_owned, wall_start, wall_index, pos, vel, omega,
                                             radius, mass, mat, params, normal_id, tangential_id,
                                             rolling_id, dt, wall_geom, wall_hist, wall_force)
         accumulate_forces(n_owned, adj_start, adj_pair, adj_mid, pair_force, pair_torque,
                           pair_roll, radius, mass, tangential_id, rolling_id, wall_start,
                           wall_force, gravity, force, torque)
+        hold_fixed(fixed_rows, force, torque, rotation)
         ratio = max(pratio, wratio)
         if wratio > 1.0:
             return steps, KICK_IN_PYTHON, worst, contacts, wall_contacts, ratio, wratio

@@ -10,6 +10,7 @@
 ``radius``             (N,)   f8    [m]
 ``material``           (N,)   i4    index into ``scene.materials`` (declaration order)
 ``gid``                (N,)   i8    global particle id, ``arange(N)``
+``fixed``              (N,)   bool  only when a block has ``fixed = true``: never integrated
 =====================  ===========  ===================================================
 
 Generated blocks
@@ -39,7 +40,7 @@ and placed like explicit particles, in declaration order.
 
 Checks (all raise ``SceneError``, naming the scene file): no two initial particles overlap
 (centre distance < sum of radii; explicit and lattice particles are checked against everything
-placed before them), no particle overlaps a wall (plane: signed distance from the plane,
+placed before them; in a periodic box also across the periodic sides), no particle overlaps a wall (plane: signed distance from the plane,
 along its normal, < radius; rectangle: distance to the closest point of the plate < radius),
 and no generated block's region crosses or lies behind a plane wall
 (:func:`check_regions_in_front`; planes are one-sided). A block with ``overlaps =
@@ -356,10 +357,15 @@ def build_particles(scene: Scene) -> dict:
                     f"{_fmt_vec(pos[i])}, radius {rad[i]:g}) overlap by {overlap:.6g} m; "
                     "initial particles must not overlap (a settled packing may: set overlaps "
                     "= \"allow\" in its [[particles]] block)")
+        if block.fixed:
+            # at rest for ever (a file's residual velocities are dropped with the motion)
+            vel[start:end] = 0.0
+            omega[start:end] = 0.0
         start = end
 
     _check_walls(scene, pos, rad, block_of, allowed)
-    return {
+    _check_periodic_overlaps(scene, pos, rad, block_of, allowed, grid)
+    out = {
         "position": pos,
         "velocity": vel,
         "angular_velocity": omega,
@@ -367,6 +373,46 @@ def build_particles(scene: Scene) -> dict:
         "material": mat,
         "gid": np.arange(n, dtype=np.int64),
     }
+    if any(block.fixed for block in scene.particles):
+        out["fixed"] = np.repeat([block.fixed for block in scene.particles], sizes)
+    return out
+
+
+def _check_periodic_overlaps(scene: Scene, pos, rad, block_of, allowed, grid) -> None:
+    """No two initial particles overlap across a periodic side: every particle within a
+    diameter of a periodic face has its images (shifted by the period along the periodic
+    axes, in every combination) checked against the grid of all particles. Generated blocks
+    never do (their regions lie inside the domain, their spheres inside their regions); explicit
+    and file particles may. As for direct overlaps, the later particle's block may allow it."""
+    periodic = np.asarray(scene.domain.periodic, bool)
+    if not periodic.any() or len(rad) == 0:
+        return
+    head, nxt, origin, inv_cell, mask = grid
+    lo = np.asarray(scene.domain.lo, np.float64)
+    hi = np.asarray(scene.domain.hi, np.float64)
+    period = hi - lo
+    reach = 2.0 * float(rad.max())
+    near = np.flatnonzero(np.any(((pos - lo < reach) | (hi - pos < reach)) & periodic, axis=1))
+    shifts = [np.array(s, np.float64) for s in np.ndindex(3, 3, 3)]
+    shifts = [s - 1.0 for s in shifts if np.any(s != 1) and not np.any((s != 1) & ~periodic)]
+    for i in near:
+        for s in shifts:
+            x, y, z = pos[i] + s * period
+            j = _overlapping(x, y, z, rad[i], pos, rad, head, nxt, origin, inv_cell, mask, False)
+            if j < 0 or j == i or allowed[max(i, j)]:
+                continue
+            a, b = sorted((int(i), int(j)))
+            axes = ", ".join(name for name, c in zip("xyz", s) if c != 0.0)
+            image = pos[b] + s * period if b == i else pos[b] - s * period
+            overlap = rad[a] + rad[b] - float(np.linalg.norm(pos[a] - image))
+            raise SceneError(
+                f"{scene.source}: particles[{int(block_of[b])}]: particles {a} "
+                f"(particles[{int(block_of[a])}], centre {_fmt_vec(pos[a])}, radius "
+                f"{rad[a]:g}) and {b} (particles[{int(block_of[b])}], centre "
+                f"{_fmt_vec(pos[b])}, radius {rad[b]:g}) overlap by {overlap:.6g} m across "
+                f"the periodic side(s) of {axes} (domain.periodic); initial particles must not "
+                "overlap (a settled packing may: set overlaps = \"allow\" in its [[particles]] "
+                "block)")
 
 
 def check_regions_in_front(scene) -> None:

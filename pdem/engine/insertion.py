@@ -22,7 +22,8 @@ candidate centres per batch from the inlet's ``numpy.random.default_rng(seed)`` 
 per candidate, x y z, uniform in the region shrunk by the radius), so the generator advances
 identically everywhere whatever the outcome. Each rank computes, per candidate, the smallest gap
 (centre distance minus the sum of radii, or wall separation minus radius) to the particles it
-owns and to the walls; one ``allreduce_array(-gap, "max")`` gives the global smallest gap, the
+owns (and their images across periodic sides, ``periodic_images``) and to the walls; one
+``allreduce_array(-gap, "max")`` gives the global smallest gap, the
 same on every rank and independent of how particles are split over ranks (each particle is owned
 once). Then, identically on every rank, candidates are taken in order: one is accepted if its
 gap is >= 0, it does not overlap a candidate accepted before it in this batch, and the batch
@@ -49,6 +50,7 @@ import numpy as np
 from numba import njit
 
 from pdem.core.walls import wall_separation
+from pdem.engine.periodic import periodic_images
 
 CAPACITY_FRACTION = 0.3     # packing fraction random sequential addition reaches easily
 CANDIDATE_FACTOR = 8        # candidates drawn per particle a batch needs
@@ -286,8 +288,13 @@ class Inserter:
         lo = np.asarray(inlet.region_lo, np.float64) + r
         span = np.maximum(np.asarray(inlet.region_hi, np.float64) - r - lo, 0.0)
         cand = lo + s.rng.random((m, 3)) * span
-        gap = _local_gaps(cand, r, inlet.region_lo, inlet.region_hi, owned["position"],
-                          owned["radius"], sim.wall_geometry)
+        pos, rad = owned["position"], owned["radius"]
+        if sim.model.is_periodic:
+            pos, rad = periodic_images(pos, rad, inlet.region_lo, inlet.region_hi,
+                                       float(inlet.radius) + float(rad.max(initial=0.0)),
+                                       sim.model.periodic, sim.domain_lo, sim.domain_hi)
+        gap = _local_gaps(cand, r, inlet.region_lo, inlet.region_hi, pos, rad,
+                          sim.wall_geometry)
         gap = -sim.comm.allreduce_array(-gap, "max")
         glo, inv, nx, ny, nz = _grid(inlet.region_lo, inlet.region_hi, 2.0 * r)
         accepted = np.zeros(need, np.int64)

@@ -35,11 +35,12 @@ from pdem.core.contact import pair_forces
 from pdem.core.forces import accumulate_forces, wall_forces
 from pdem.engine.generate import build_particles, check_regions_in_front
 from pdem.engine.monitor import Monitor
+from pdem.engine.periodic import image_shifts, outside_box, wrap_into_box
 from pdem.engine.state import (decomposition_layout, gather_frame, global_state, restart_arrays,
                                diagnostics_row, restart_metadata, restore_bookkeeping,
                                restore_springs)
 from pdem.engine.stepping import advance_up_to
-from pdem.core.integrate import kick, kick_drift
+from pdem.core.integrate import hold_fixed, kick, kick_drift
 from pdem.core.neighbor import (build_adjacency, build_pair_list, count_history_per_particle,
                                 locality_order, restore_history, store_history)
 from pdem.core.walls import build_wall_list
@@ -89,6 +90,7 @@ class Simulation:
         self.with_history = model.with_history
         self.domain_lo = model.domain_lo
         self.domain_hi = model.domain_hi
+        self._periodic = model.is_periodic
 
         if restart is None:
             initial = build_particles(scene)
@@ -117,6 +119,7 @@ class Simulation:
             # domain since, and the skin decides the rebuild (and so the removal) schedule
             self.skin = float(restart["skin"])
             self.ghost_width = float(restart["ghost_width"])
+        model.check_periodic(self.ghost_width)
         # A step crossing a rectangle (two-sided plate) without the overlap limit noticing moves
         # the centre >= 2 R (1 - max_overlap_ratio); a neighbour-list rebuild follows any step
         # whose displacement since the last build exceeds skin/2, so the crossing test runs on
@@ -125,14 +128,17 @@ class Simulation:
         self._rectangles = model.has_rectangles
         self._cross_every_step = self._rectangles and (
             0.5 * self.skin >= 2.0 * r_min * (1.0 - scene.stability.max_overlap_ratio))
-        # one rank has no ghosts, so its quiet steps need no Python (pdem.core.steps)
-        self._fused = fused_steps and self.comm.size == 1 and not self._cross_every_step
+        # one rank has no ghosts, so its quiet steps need no Python (pdem.core.steps); a periodic
+        # box has (its own images), refreshed in Python every step: it goes step by step
+        self._fused = (fused_steps and self.comm.size == 1 and not self._cross_every_step
+                       and not self._periodic)
         self._no_batch_until = -1
         self.particle_steps = 0   # owned particles summed over this rank's steps (after each)
 
         grid = model.decomposition_grid(self.comm.size, self.ghost_width)
         self.decomp = BrickDecomposition(
-            self.comm, decomposition_layout(grid, self.domain_lo, self.domain_hi, restart),
+            self.comm, decomposition_layout(grid, self.domain_lo, self.domain_hi, restart,
+                                            model.periodic),
             self.ghost_width)
 
         # a continuation takes up the state of the last neighbour-list build: ownership, ghosts
@@ -145,6 +151,10 @@ class Simulation:
         owned = {k: np.ascontiguousarray(initial[k][mine]) for k in
                  ("position", "velocity", "radius", "mass", "material", "gid")}
         owned["material"] = owned["material"].astype(np.int32)
+        # fixed particles ([[particles]] fixed = true): a per-row flag only when there are any
+        self._has_fixed = "fixed" in initial
+        if self._has_fixed:
+            owned["fixed"] = np.ascontiguousarray(np.asarray(initial["fixed"], bool)[mine])
         owned["gid"] = owned["gid"].astype(np.int64)
         n = len(mine)
         owned["force"] = (np.ascontiguousarray(initial["force"][mine]) if restart is not None
@@ -225,9 +235,14 @@ class Simulation:
         # views into the local arrays for ghost refreshes
         self._owned_views = {f: local[f][:n_owned] for f in fields}
         self._ghost_views = {f: local[f][n_owned:] for f in fields}
-        pair_lo, pair_hi = build_pair_list(local["position"], local["radius"], local["gid"],
+        shift = image_shifts(self.decomp.ghost_images, n_owned, self.domain_hi - self.domain_lo)
+        search = local["position"] if shift is None else local["position"] + shift
+        pair_lo, pair_hi = build_pair_list(search, local["radius"], local["gid"],
                                            n_owned, self.skin)
         self.pair_lo, self.pair_hi = pair_lo, pair_hi
+        # per pair, the exact multiple of the period between raw and touching image offsets
+        self.pair_shift = (np.zeros((0, 3)) if shift is None
+                           else np.ascontiguousarray(shift[pair_lo] - shift[pair_hi]))
         self.adj_start, self.adj_pair, self.adj_mid = build_adjacency(pair_lo, pair_hi,
                                                                        local["gid"], n_owned)
         n_pairs = len(pair_lo)
@@ -260,6 +275,8 @@ class Simulation:
             self.decomp.refresh_ghosts(self._owned_views, self.contact.ghost_refresh_fields,
                                        self._ghost_views)
         self.wall_force = np.zeros((len(self.wall_index), 6))
+        self._fixed_rows = (np.flatnonzero(self.owned_only["fixed"]) if self._has_fixed
+                            else np.zeros(0, np.int64))
         self._omega = local["angular_velocity"] if self.rotation else np.zeros((0, 3))
         self._torque = self.owned_only["torque"] if self.rotation else np.zeros((0, 3))
         self._inertia = self.owned_only["inertia"] if self.rotation else np.zeros(0)
@@ -267,6 +284,7 @@ class Simulation:
     def _free_lists(self) -> None:
         empty3 = np.zeros((0, 3))
         self.pair_lo = self.pair_hi = np.zeros(0, np.uint32)
+        self.pair_shift = empty3
         self.pair_force = self.pair_torque = self.pair_roll = empty3
         self.pair_hist = np.zeros((0, 0))
         self.pair_touch = np.zeros(0, np.int8)
@@ -297,9 +315,13 @@ class Simulation:
         # (close to half the memory per particle) before the copies that migration, sorting
         # and the new lists make, rather than holding both generations at once
         self._free_lists()
-        # particles that left the open domain box are removed and counted
+        if self._periodic:
+            # the energy a wrap changes is booked like removal (pdem.engine.periodic)
+            self.removed_energy += wrap_into_box(owned, self.domain_lo, self.domain_hi,
+                                                 self.model.periodic, self.gravity)
+        # particles that left the open domain box (along an axis that does not wrap) are removed
         pos = owned["position"]
-        outside = np.any((pos < self.domain_lo) | (pos > self.domain_hi), axis=1)
+        outside = outside_box(pos, self.domain_lo, self.domain_hi, self.model.periodic)
         if outside.any():
             self.monitor.note_tunnel(owned, np.flatnonzero(outside), removed=True)
             self.removed_ids.extend(int(g) for g in owned["gid"][outside])
@@ -349,7 +371,8 @@ class Simulation:
                                       self.params, self.contact.normal_id, self.contact.tangential_id,
                                       self.contact.rolling_id, self.dt, self.pair_hist,
                                       self.pair_force, self.pair_torque, self.pair_roll,
-                                      self.pair_touch, self.pair_scratch, self.n_owned)
+                                      self.pair_touch, self.pair_scratch, self.n_owned,
+                                      self.pair_shift)
         t1 = time.perf_counter()
         wall_contacts, wratio = wall_forces(
             self.n_owned, self.wall_start, self.wall_index, loc["position"], loc["velocity"],
@@ -362,6 +385,7 @@ class Simulation:
             self.pair_torque, self.pair_roll, loc["radius"], loc["mass"],
             self.contact.tangential_id, self.contact.rolling_id, self.wall_start, self.wall_force,
             self.gravity, self.owned_only["force"], self._torque)
+        hold_fixed(self._fixed_rows, self.owned_only["force"], self._torque, self.rotation)
         self.timers["pairs"] += t1 - t0
         self.timers["walls"] += t2 - t1
         self.timers["accumulate"] += time.perf_counter() - t2

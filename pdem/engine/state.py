@@ -22,11 +22,14 @@ if TYPE_CHECKING:
 
 def restart_arrays(restart: dict) -> dict:
     """The per-particle arrays of a checkpoint state under the Simulation's row names."""
-    return {"position": restart["position"], "velocity": restart["v"],
-            "angular_velocity": restart["omega"], "radius": restart["radius"],
-            "material": restart["type"].astype(np.int32),
-            "gid": restart["id"].astype(np.int64), "mass": restart["mass"],
-            "force": restart["f"], "torque": restart["torque"]}
+    out = {"position": restart["position"], "velocity": restart["v"],
+           "angular_velocity": restart["omega"], "radius": restart["radius"],
+           "material": restart["type"].astype(np.int32),
+           "gid": restart["id"].astype(np.int64), "mass": restart["mass"],
+           "force": restart["f"], "torque": restart["torque"]}
+    if restart.get("fixed") is not None:
+        out["fixed"] = np.asarray(restart["fixed"], bool)
+    return out
 
 
 def restore_springs(sim, owned: dict, restart: dict, mine: np.ndarray) -> None:
@@ -80,18 +83,19 @@ def saved_cuts(restart: dict | None) -> tuple | None:
     return None if cuts is None or len(cuts) < 2 else (np.asarray(cuts, float),)
 
 
-def decomposition_layout(grid, lo, hi, restart: dict | None) -> BrickLayout:
-    """Bricks ``grid`` over the domain ``lo``..``hi`` [m]: uniform, or on a restart with the same
-    grid the cuts the load balancer had moved there, so that every rank owns what it owned
-    in the run continued (the results do not depend on it, the imbalance does). Cuts of a
-    checkpoint written before bricks serve a grid of slabs over as many ranks along an axis
-    they span."""
-    layout = BrickLayout.uniform(grid, lo, hi)
+def decomposition_layout(grid, lo, hi, restart: dict | None,
+                         periodic=(False, False, False)) -> BrickLayout:
+    """Bricks ``grid`` over the domain ``lo``..``hi`` [m], wrapping along the ``periodic`` axes:
+    uniform, or on a restart with the same grid the cuts the load balancer had moved there, so
+    that every rank owns what it owned in the run continued (the results do not depend on it,
+    the imbalance does). Cuts of a checkpoint written before bricks serve a grid of slabs over
+    as many ranks along an axis they span."""
+    layout = BrickLayout.uniform(grid, lo, hi, periodic)
     saved = saved_cuts(restart)
     if saved is None:
         return layout
     if len(saved) == 3 and tuple(len(c) - 1 for c in saved) == tuple(grid):
-        return BrickLayout(saved)
+        return BrickLayout(saved, periodic)
     cut = [a for a in range(3) if grid[a] > 1]
     if len(saved) == 1 and len(cut) == 1:
         # the slab axis is not stored: cuts that span the domain along it are taken for it
@@ -144,6 +148,8 @@ def gather_frame(sim, dynamics: bool = False) -> dict | None:
         part["position_at_build"] = sim.pos_at_build
         part["f"] = sim.owned_only["force"]
         part["torque"] = sim.owned_only["torque"] if sim.rotation else np.zeros((n, 3))
+        if sim._has_fixed:
+            part["fixed"] = sim.owned_only["fixed"]
     if sim.comm.size == 1:
         order = np.argsort(part["id"], kind="stable")
         return {k: np.ascontiguousarray(v[order]) for k, v in part.items()}
@@ -195,6 +201,7 @@ def frame_fields(sim, extra: tuple = ()) -> dict | None:
     if data is not None:
         data.pop("torque", None)
         data.pop("position_at_build", None)  # restart bookkeeping, not a frame field
+        data.pop("fixed", None)
     if "rank" in extra:
         gid = sim.local["gid"][:sim.n_owned]
         pieces = sim.comm.gather(gid.copy(), root=0) if sim.comm.size > 1 else [gid]
@@ -325,6 +332,12 @@ def diagnostics_row(sim) -> dict:
     releasable = (ktot + potential
                   - sim.monitor.lowest_potential(loc["radius"][:n], loc["mass"][:n])
                   if sim.monitor.energy_reference is None else 0.0)
+    rows = sim._fixed_rows
+    if len(rows) and sim.monitor.energy_reference is None:
+        # a fixed particle can release nothing: its height does not count in the budget
+        fixed_potential = -float(loc["mass"][rows] @ (loc["position"][rows] @ sim.gravity))
+        releasable -= fixed_potential - sim.monitor.lowest_potential(loc["radius"][rows],
+                                                                     loc["mass"][rows])
     sums = sim.comm.allreduce_array(
         np.array([float(n), float(sim.last_contacts), float(sim.last_wall_contacts),
                   ktot, float(sim.removed), potential, releasable, sim.removed_energy]),

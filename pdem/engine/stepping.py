@@ -32,7 +32,7 @@ def advance_up_to(sim, n_max: int) -> int:
         sim.pair_lo, sim.pair_hi, sim.pair_hist, sim.pair_force, sim.pair_torque,
         sim.pair_roll, sim.pair_touch, sim.pair_scratch, sim.wall_start,
         sim.wall_index, sim.wall_geometry, sim.wall_hist_flat, sim.wall_force,
-        sim.adj_start, sim.adj_pair, sim.adj_mid, sim.gravity)
+        sim.adj_start, sim.adj_pair, sim.adj_mid, sim.gravity, sim.pair_shift, sim._fixed_rows)
     sim.timers["steps"] += time.perf_counter() - t0
     if contacts >= 0:
         sim.last_contacts, sim.last_wall_contacts = contacts, wall_contacts

@@ -13,7 +13,8 @@ Layout of ``checkpoint.h5`` (layout version :data:`LAYOUT_VERSION`)::
                             f (n,3) [N], torque (n,3) [N m]  -- of the last completed step;
                             position_at_build (n,3) [m]: where each particle was at the last
                             neighbour-list build (with skin, this decides when the next
-                            build, and so the removal of escaped particles, happens)
+                            build, and so the removal of escaped particles, happens);
+                            fixed (n,) bool, only when the scene has fixed particles
     /contacts/<name>        pair_ids (k,2) int64 (id_lo, id_hi) sorted, pair_springs (k,3) [m],
                             wall_springs (n, n_walls, 3) [m] by particle (row order of /particles)
                             (the group is empty for contact models without history)
@@ -66,6 +67,7 @@ FORMAT_NAME = "pdem-checkpoint"
 PARTICLE_FIELDS = ("id", "position", "v", "omega", "radius", "mass", "type", "f", "torque",
                    "position_at_build")
 CONTACT_FIELDS = ("pair_ids", "pair_springs", "wall_springs")
+OPTIONAL_PARTICLE_FIELDS = ("fixed",)   # bool (n,): present when the scene has fixed particles
 BOOKKEEPING_FIELDS = ("removed_ids", "removed_energies", "energy_reference", "decomposition_grid",
                       "decomposition_cuts")
 _INTEGER_BOOKKEEPING = ("removed_ids", "decomposition_grid")
@@ -182,6 +184,9 @@ def write_checkpoint(path: Path, state: dict, *, scene_toml: str, scene_resolved
     datasets: dict[str, np.ndarray] = {}
     for k in PARTICLE_FIELDS:
         datasets[f"particles/{k}"] = np.ascontiguousarray(state[k])
+    for k in OPTIONAL_PARTICLE_FIELDS:
+        if state.get(k) is not None:
+            datasets[f"particles/{k}"] = np.ascontiguousarray(state[k])
     for k in CONTACT_FIELDS:
         if k in state and state[k] is not None:
             datasets[f"contacts/{k}"] = np.ascontiguousarray(state[k])
@@ -297,6 +302,9 @@ def _read_open(h5, path: Path) -> Checkpoint:
         if name not in h5:
             raise CheckpointError(f"{where}: incomplete checkpoint: no /{name}")
         datasets[name] = h5[name][()]
+    for k in OPTIONAL_PARTICLE_FIELDS:
+        if f"particles/{k}" in h5:
+            datasets[f"particles/{k}"] = h5[f"particles/{k}"][()]
     for k in CONTACT_FIELDS:
         if f"contacts/{k}" in h5:
             datasets[f"contacts/{k}"] = h5[f"contacts/{k}"][()]

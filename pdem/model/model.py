@@ -83,6 +83,7 @@ class Model:
     axis: int                    # slab axis of the decomposition (when slabs are asked for)
     up_axis: int
     long_axis: int
+    periodic: tuple = (False, False, False)   # axes that wrap round ([domain] periodic)
 
     @classmethod
     def from_scene(cls, scene) -> "Model":
@@ -97,7 +98,26 @@ class Model:
                    walls=WallSet.from_scene(scene, index), gravity=gravity, domain_lo=lo,
                    domain_hi=hi,
                    axis=decomposition_axis(scene.decomposition.axis, gravity, lo, hi),
-                   up_axis=up, long_axis=long_)
+                   up_axis=up, long_axis=long_, periodic=tuple(scene.domain.periodic))
+
+    @property
+    def is_periodic(self) -> bool:
+        """Whether some axis wraps round."""
+        return any(self.periodic)
+
+    def check_periodic(self, ghost_width: float) -> None:
+        """Raise SceneError unless the domain is longer than twice ``ghost_width`` [m] along
+        every periodic axis: a pair within reach both directly and across the boundary would
+        be listed twice (and a rank's ghost layer would hold a row twice)."""
+        for a, name in enumerate("xyz"):
+            length = float(self.domain_hi[a] - self.domain_lo[a])
+            if self.periodic[a] and not length > 2.0 * ghost_width:
+                raise SceneError(
+                    f"{self.scene.source}: domain.periodic: the domain is {length:.6g} m long "
+                    f"along {name}, which is periodic; it must be longer than twice the ghost "
+                    f"width, 2 x {ghost_width:.6g} m (the ghost width is 2 x the largest "
+                    "radius + the skin); make the domain longer along "
+                    f"{name}, or make {name} non-periodic")
 
     @property
     def rotation(self) -> bool:

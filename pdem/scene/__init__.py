@@ -54,7 +54,11 @@ Sections and keys ("required" = no default; every other key may be left out):
     ``gravity``           3-vector [m/s^2] (default ``[0, 0, -9.81]``)
     ``max_impact_speed``  > 0 [m/s] (default 3.0)
 ``[domain]`` (required): ``lo``, ``hi``, 3-vectors [m], lo < hi on every axis. An open box:
-    particles that leave it are removed and counted.
+    particles that leave it are removed and counted. ``periodic`` = 3 booleans [x, y, z]
+    (default all false): along a periodic axis the box wraps round (a particle leaving one
+    side re-enters at the other with its springs, contacts act across the sides); no wall may
+    have a normal component along a periodic axis, and the domain must be longer than twice
+    the ghost width (2 x largest radius + skin) along it.
 ``[contact]`` (optional as a whole)
     ``normal``      ``"hertz"`` | ``"linear"`` (default ``"hertz"``)
     ``damping``     ``"restitution"`` | ``"paper"`` | ``"none"`` (default ``"restitution"``)
@@ -90,6 +94,9 @@ Sections and keys ("required" = no default; every other key may be left out):
     ``{ lo = [...], hi = [...] }`` inside the domain with lo < hi, ``seed`` >= 0 (default 0),
     ``velocity`` 3-vector for every particle of the block (default zero). Placement: see
     :mod:`pdem.engine.generate`. An explicit block may set ``overlaps = "allow"`` (below).
+    Any block (file blocks too) may set ``fixed = true`` (default false): its particles are
+    never integrated (they stay at rest where they start; such a block may give no non-zero
+    velocity, a file's velocities are dropped), but they touch the others like any particle.
 ``[[particles]]`` read from a file (a settled bed, another code's packing; readers in
     :mod:`pdem.io.packing`, checks in :mod:`pdem.engine.packings`): ``file`` (required; a
     relative path is relative to the scene file's folder, or to the working folder for an

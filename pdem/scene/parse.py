@@ -57,7 +57,7 @@ def _parse_doc(doc: dict, text: str, source: str, name: str, overrides: tuple) -
     materials = _parse_materials(r, doc)
     names = tuple(m.name for m in materials)
     interactions = _parse_interactions(r, doc, names)
-    walls = _parse_walls(r, doc, names)
+    walls = _parse_walls(r, doc, names, domain)
     inlets = _parse_inlets(r, doc, names, domain)
     particles = _parse_particles(r, doc, names, domain, required=not inlets)
     _check_pairs(r, interactions, walls, particles, inlets)

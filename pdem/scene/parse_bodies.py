@@ -15,8 +15,9 @@ from pdem.scene.types import (ARRANGEMENTS, MAX_COUNT, MAX_LENGTH, MAX_SPEED, MA
 _PLANE_KEYS = ("kind", "point", "normal", "material", "name")
 _RECTANGLE_KEYS = ("kind", "corner", "edge1", "edge2", "material", "name")
 _EXPLICIT_KEYS = ("material", "radius", "positions", "velocities", "angular_velocities",
-                  "overlaps")
-_GENERATED_KEYS = ("material", "radius", "count", "arrangement", "region", "seed", "velocity")
+                  "overlaps", "fixed")
+_GENERATED_KEYS = ("material", "radius", "count", "arrangement", "region", "seed", "velocity",
+                   "fixed")
 _REGION_KEYS = ("lo", "hi")
 _INLET_KEYS = ("material", "radius", "count", "rate", "region", "velocity", "seed", "start",
                "interval")
@@ -40,7 +41,21 @@ def _material_ref(r: _Reader, table: dict, path: str, names: Tuple[str, ...]) ->
     return name
 
 
-def _parse_walls(r: _Reader, doc: dict, names: Tuple[str, ...]) -> Tuple[Wall, ...]:
+def _check_periodic_wall(r: _Reader, path: str, normal: Vec3, domain: Domain) -> None:
+    """A wall must be unchanged by a shift along every periodic axis: its normal has no
+    component along one (a wall across a periodic axis would cut the box the axis wraps)."""
+    length = _norm(normal)
+    across = [ax for ax, c, p in zip("xyz", normal, domain.periodic)
+              if p and abs(c) > _PERPENDICULAR_TOL * length]
+    if across:
+        raise r.fail(path, f"a wall must be parallel to every periodic axis (domain.periodic = "
+                     f"{_fmt(list(domain.periodic))}), but its normal "
+                     f"{_fmt([c / length for c in normal])} has a component along "
+                     f"{', '.join(across)}; remove the wall or make that axis non-periodic")
+
+
+def _parse_walls(r: _Reader, doc: dict, names: Tuple[str, ...],
+                 domain: Domain) -> Tuple[Wall, ...]:
     entries = r.table_array(doc, "walls", required=False)
     out = []
     for i, t in enumerate(entries):
@@ -57,6 +72,7 @@ def _parse_walls(r: _Reader, doc: dict, names: Tuple[str, ...]) -> Tuple[Wall, .
             if not length > 0.0:
                 raise r.fail(f"{path}.normal", "must have non-zero length", t["normal"])
             unit = tuple(c / length for c in normal)
+            _check_periodic_wall(r, path, unit, domain)
             out.append(Wall(kind=kind, material=material, point=point, normal=unit,  # type: ignore
                             name=name))
         else:
@@ -71,6 +87,9 @@ def _parse_walls(r: _Reader, doc: dict, names: Tuple[str, ...]) -> Tuple[Wall, .
                 raise r.fail(f"{path}.edge2", f"must be perpendicular to edge1 = "
                              f"{_fmt(t['edge1'])} (|cos angle| = {cos:.3g} > "
                              f"{_PERPENDICULAR_TOL:g})", t["edge2"])
+            _check_periodic_wall(r, path, (e1[1] * e2[2] - e1[2] * e2[1],
+                                           e1[2] * e2[0] - e1[0] * e2[2],
+                                           e1[0] * e2[1] - e1[1] * e2[0]), domain)
             out.append(Wall(kind=kind, material=material, corner=corner, edge1=e1, edge2=e2,
                             name=name))
     return tuple(out)
@@ -108,6 +127,15 @@ def _parse_particles(r: _Reader, doc: dict, names: Tuple[str, ...],
         material = _material_ref(r, t, f"{path}.material", names)
         radius = r.number(t, "radius", f"{path}.radius",
                           check=_interval(MIN_RADIUS, MAX_LENGTH, True, True), unit="m")
+        fixed = r.boolean(t, "fixed", f"{path}.fixed", False)
+        if fixed:
+            # a fixed particle is never integrated: at rest it stays where it is
+            for key in ("velocity", "velocities", "angular_velocities"):
+                if key in t and any(c != 0 for v in (t[key] if key != "velocity" else [t[key]])
+                                    if isinstance(v, list) for c in v):
+                    raise r.fail(f"{path}.{key}", "a fixed block (fixed = true) is at rest: "
+                                 "its particles are never moved, so they can have no velocity "
+                                 "or spin; leave the key out", t[key])
         if explicit:
             positions = r.vec3_list(t, "positions", f"{path}.positions")
             for j, p in enumerate(positions):
@@ -126,7 +154,8 @@ def _parse_particles(r: _Reader, doc: dict, names: Tuple[str, ...],
                                      velocities=vel["velocities"],
                                      angular_velocities=vel["angular_velocities"],
                                      overlaps=r.choice(t, "overlaps", f"{path}.overlaps",
-                                                       OVERLAP_POLICIES, "error")))
+                                                       OVERLAP_POLICIES, "error"),
+                                     fixed=fixed))
             continue
         count = r.integer(t, "count", f"{path}.count", check=_count(MAX_COUNT))
         arrangement = r.choice(t, "arrangement", f"{path}.arrangement", ARRANGEMENTS)
@@ -135,7 +164,7 @@ def _parse_particles(r: _Reader, doc: dict, names: Tuple[str, ...],
         velocity = r.vec3(t, "velocity", f"{path}.velocity", (0.0, 0.0, 0.0), MAX_SPEED, "m/s")
         out.append(ParticleBlock(material=material, radius=radius, count=count,
                                  arrangement=arrangement, region_lo=lo, region_hi=hi, seed=seed,
-                                 velocity=velocity))
+                                 velocity=velocity, fixed=fixed))
     return tuple(out)
 
 

@@ -10,7 +10,8 @@ from pdem.scene.reader import _SEED, _Reader, _fmt, _interval
 from pdem.scene.types import (MAX_LENGTH, MAX_TIME, MIN_RADIUS, OVERLAP_POLICIES,
                               PACKING_FORMATS, ParticleBlock, ParticleFile)
 
-_FILE_KEYS = ("file", "format", "types", "material", "radius", "overlaps", "step", "time")
+_FILE_KEYS = ("file", "format", "types", "material", "radius", "overlaps", "step", "time",
+              "fixed")
 
 
 def resolve_packing_path(scene_source: str, file: str) -> Path:
@@ -90,5 +91,6 @@ def parse_file_block(r: _Reader, t: dict, path: str, names: Tuple[str, ...]) -> 
                         unit="s")
     overlaps = r.choice(t, "overlaps", f"{path}.overlaps", OVERLAP_POLICIES, "error")
     return ParticleBlock(material=material, radius=radius, overlaps=overlaps,
+                         fixed=r.boolean(t, "fixed", f"{path}.fixed", False),
                          file=ParticleFile(path=file, format=fmt, types=types, step=step,
                                            time=time))

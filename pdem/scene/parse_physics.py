@@ -12,7 +12,7 @@ from pdem.scene.types import (DAMPING_MODELS, MAX_COEFFICIENT, MAX_DENSITY, MAX_
                               Interaction, Material, SimulationSettings)
 
 _SIMULATION_KEYS = ("dt", "dt_fraction", "duration", "gravity", "max_impact_speed")
-_DOMAIN_KEYS = ("lo", "hi")
+_DOMAIN_KEYS = ("lo", "hi", "periodic")
 _CONTACT_KEYS = ("normal", "damping", "tangential", "rolling", "stiffness_reduction",
                  "linear_stiffness", "collision_duration", "rolling_damping")
 _MATERIAL_KEYS = ("density", "youngs_modulus", "shear_modulus", "poisson_ratio")
@@ -53,7 +53,12 @@ def _parse_domain(r: _Reader, doc: dict) -> Domain:
     if bad:
         raise r.fail("domain.hi", f"must be > domain.lo = {_fmt(list(lo))} on every axis "
                                   f"(fails on {', '.join(bad)})", list(hi))
-    return Domain(lo=lo, hi=hi)
+    periodic = t.get("periodic", [False, False, False])
+    if (not isinstance(periodic, list) or len(periodic) != 3
+            or not all(isinstance(v, bool) for v in periodic)):
+        raise r.fail("domain.periodic", "must be an array of 3 booleans [x, y, z] (true: the "
+                     "axis wraps round)", periodic)
+    return Domain(lo=lo, hi=hi, periodic=tuple(periodic))  # type: ignore[arg-type]
 
 
 def _parse_contact(r: _Reader, doc: dict) -> ContactSettings:

@@ -30,6 +30,7 @@ class SimulationSettings:
 class Domain:
     lo: Vec3
     hi: Vec3
+    periodic: Tuple[bool, bool, bool] = (False, False, False)   # axes that wrap (x, y, z)
 
 
 @dataclass(frozen=True)
@@ -101,6 +102,7 @@ class ParticleBlock:
     # particles read from a file (pdem.io.packing)
     file: Optional[ParticleFile] = None
     overlaps: str = "error"          # "allow": explicit / file particles may start in contact
+    fixed: bool = False              # never integrated (at rest for ever), but in contact
 
 
 @dataclass(frozen=True)
