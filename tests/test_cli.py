@@ -18,7 +18,7 @@ import pytest
 
 from pdem.scene import parse_scene
 
-EMBEDDED = ["pour", "sandpile", "sandpile-full", "sphere-on-plane", "two-spheres"]
+EMBEDDED = ["chute", "pour", "sandpile", "sandpile-full", "sphere-on-plane", "two-spheres"]
 
 
 def pdem(*args, cwd, timeout=180):
@@ -57,9 +57,13 @@ def test_scenes_lists_the_embedded_scenes(tmp_path):
 def test_scene_prints_toml_that_parses_back(tmp_path, name):
     text = scene_text(name, tmp_path)
     scene = parse_scene(text, source=f"{name}.toml", name=name)
-    assert scene.materials[0].name == "alumina"
     first = scene.particles[0] if scene.particles else scene.inlets[0]
-    assert first.radius == 0.003
+    if name == "chute":     # glass beads of 2 mm on a fixed base, periodic in x and y
+        assert scene.materials[0].name == "glass" and first.radius == 0.001 and first.fixed
+        assert scene.domain.periodic == (True, True, False)
+    else:
+        assert scene.materials[0].name == "alumina"
+        assert first.radius == 0.003
     if name == "sandpile":
         assert scene.simulation.dt == 5e-6 and scene.contact.stiffness_reduction == 10
     if name == "sandpile-full":
