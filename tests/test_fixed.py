@@ -136,9 +136,13 @@ def test_the_compiled_quiet_steps_hold_fixed_particles_as_step_by_step_does():
     assert fused.timers["steps"] > 0 and plain.timers["steps"] == 0
 
 
-def test_a_restart_keeps_the_fixed_flags():
+def test_a_restart_keeps_the_fixed_flags(tmp_path):
+    from pdem.engine.state import write_checkpoint_collective
+    from pdem.io.checkpoint import read_checkpoint
     sim = _dropped(False, 2000)
-    state = {**sim.global_state(), **sim.restart_metadata()}
+    write_checkpoint_collective(sim, tmp_path / "ck.h5", scene_text(BED))
+    state = read_checkpoint(tmp_path / "ck.h5").state
+    assert state["fixed"].dtype == bool and state["fixed"].sum() == 9
     again = Simulation(parse_scene(scene_text(BED)), restart=state, check_impacts=False)
     for _ in range(500):
         sim.advance()
