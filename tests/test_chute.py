@@ -23,6 +23,19 @@ def test_the_chute_scene_is_lammps_chute_in_spirit():
     assert base.fixed and not layer.fixed and scene.walls == ()
 
 
+def test_the_base_lattice_tiles_the_period():
+    # a wider gap at the periodic seam would be a hole a sphere falls through
+    sim = Simulation(load_scene("chute"), check_impacts=False)
+    state = sim.global_state()
+    x = state["position"][state["fixed"]]
+    period = sim.domain_hi - sim.domain_lo
+    for a in (0, 1):
+        column = np.unique(np.round(x[:, a], 12))
+        spacing = np.diff(column)
+        seam = column[0] + period[a] - column[-1]
+        assert np.allclose(spacing, 2.04e-3, rtol=1e-9) and seam == pytest.approx(2.04e-3, rel=1e-9)
+
+
 def test_the_chute_runs_and_its_base_stays_put():
     sim = Simulation(load_scene("chute"), check_impacts=False)
     start = sim.global_state()
