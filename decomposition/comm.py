@@ -8,47 +8,29 @@ Both classes expose the same small API used by the decomposition code:
 * buffer collectives on numpy arrays (``allreduce_array``, ``alltoallv``);
 * point-to-point neighbour exchanges on contiguous numpy buffers
   (``exchange`` when the receiver does not know the message size,
-  ``exchange_into`` when it does).  These use the upper-case mpi4py buffer
+  ``exchange_into`` when it does), and routed ones (``exchange_routes``,
+  ``persistent_routes``) whose messages are told apart by tag, so that two
+  may go to the same peer or a rank may send to itself (periodic ghosts).  These use the upper-case mpi4py buffer
   methods (Isend / Mprobe+Mrecv / Irecv / Waitall): exactly one message per
   peer per call and no pickling.
 
-mpi4py is imported lazily, only when an ``MpiComm`` is created (or when
-``world_comm`` decides that MPI is needed), so ``import decomposition`` works
-on machines without MPI.
+mpi4py is imported lazily, only when an ``MpiComm`` is created, so ``import
+decomposition`` works on machines without MPI. Which of the two a job gets is
+decided by :func:`decomposition.launch.world_comm`.
 """
 
 from __future__ import annotations
 
-import os
-import shutil
 import sys
 from typing import Any
 
 import numpy as np
 
-from .errors import LauncherMismatchError
 
-__all__ = [
-    "SelfComm",
-    "MpiComm",
-    "world_comm",
-    "launcher_size",
-    "LAUNCHER_ENV_VARS",
-]
+__all__ = ["SelfComm", "MpiComm"]
 
 _OPS = ("sum", "max", "min")
 
-#: Environment variables whose presence means "some MPI launcher started us".
-LAUNCHER_ENV_VARS = (
-    "OMPI_COMM_WORLD_SIZE",
-    "OMPI_COMM_WORLD_RANK",
-    "PMI_SIZE",
-    "PMI_RANK",
-    "PMIX_RANK",
-    "PMIX_NAMESPACE",
-    "MPI_LOCALNRANKS",
-    "HYDRA_CONTROL_FD",
-)
 
 
 def _check_op(op: str) -> str:
@@ -154,13 +136,9 @@ class SelfComm:
         me).  Received arrays have dtype ``recv_dtype`` and shape
         ``(m, *recv_trailing_shape)``.  For SelfComm the only legal peer is 0.
         """
-        out = {}
-        for p in _peers_sorted(sends):
-            if p != 0:
-                raise ValueError(f"SelfComm cannot exchange with rank {p}")
-            raw = _as_bytes(sends[p])
-            out[p] = _bytes_to_array(raw.copy(), recv_dtype, recv_trailing_shape)
-        return out
+        peers = _peers_sorted(sends)
+        raws = self.exchange_routes([(p, 0, sends[p]) for p in peers], [(p, 0) for p in peers])
+        return {p: _bytes_to_array(r, recv_dtype, recv_trailing_shape) for p, r in zip(peers, raws)}
 
     def exchange_into(
         self, sends: dict[int, np.ndarray], recvs: dict[int, np.ndarray], tag: int = 12
@@ -183,6 +161,36 @@ class SelfComm:
     ) -> "PersistentExchange":
         """A reusable ``exchange_into`` over fixed buffers (see MpiComm.persistent_exchange)."""
         return PersistentExchange(lambda: self.exchange_into(sends, recvs, tag), lambda: None)
+
+    # -- routed messages (several per peer, told apart by tag) ---------------------
+    def exchange_routes(self, sends: list, recvs: list, tag: int = 14) -> list:
+        """Messages of unknown length told apart by tag: ``sends`` = [(dest, offset, array)],
+        ``recvs`` = [(source, offset)] (see MpiComm.exchange_routes); every peer is rank 0,
+        each receive a copy of the send of its offset. Returns uint8 arrays in recvs order."""
+        return [_as_bytes(a).copy() for a in _self_routes(sends, recvs)]
+
+    def persistent_routes(self, sends: list, recvs: list, tag: int = 15) -> "PersistentExchange":
+        """A reusable routed exchange over fixed buffers (see MpiComm.persistent_routes)."""
+        pairs = [(_as_bytes(a), r[2].reshape(-1).view(np.uint8))
+                 for a, r in zip(_self_routes(sends, recvs), recvs)]
+
+        def run():
+            for src, dst in pairs:
+                dst[...] = src
+
+        return PersistentExchange(run, lambda: None)
+
+
+def _self_routes(sends: list, recvs: list) -> list:
+    """The send array each routed receive of a SelfComm gets (matched by tag offset)."""
+    by_offset = {}
+    for dest, off, arr in sends:
+        if dest != 0 or off in by_offset:
+            raise ValueError(f"SelfComm cannot send to rank {dest} with tag offset {off}")
+        by_offset[off] = arr
+    if any(r[0] != 0 for r in recvs):
+        raise ValueError(f"SelfComm cannot receive from {[r[0] for r in recvs]}")
+    return [by_offset[r[1]] for r in recvs]
 
 
 class PersistentExchange:
@@ -324,19 +332,10 @@ class MpiComm:
         symmetric.  Received arrays have dtype ``recv_dtype`` and shape
         ``(m, *recv_trailing_shape)``.
         """
-        MPI = self._MPI
         peers = _peers_sorted(sends)
-        bufs = [_as_bytes(sends[p]) for p in peers]
-        reqs = [self.comm.Isend([b, MPI.BYTE], dest=p, tag=tag) for p, b in zip(peers, bufs)]
-        out = {}
-        status = MPI.Status()
-        for p in peers:
-            msg = self.comm.Mprobe(source=p, tag=tag, status=status)
-            raw = np.empty(status.Get_count(MPI.BYTE), dtype=np.uint8)
-            msg.Recv([raw, MPI.BYTE])
-            out[p] = _bytes_to_array(raw, recv_dtype, recv_trailing_shape)
-        MPI.Request.Waitall(reqs)
-        return out
+        raws = self.exchange_routes([(p, 0, sends[p]) for p in peers], [(p, 0) for p in peers],
+                                    tag)
+        return {p: _bytes_to_array(r, recv_dtype, recv_trailing_shape) for p, r in zip(peers, raws)}
 
     def exchange_into(
         self, sends: dict[int, np.ndarray], recvs: dict[int, np.ndarray], tag: int = 12
@@ -362,10 +361,39 @@ class MpiComm:
         """``exchange_into`` over fixed buffers as MPI persistent requests (``Recv_init`` /
         ``Send_init``, then ``Startall`` + ``Waitall`` per call): the per-step ghost refresh
         skips building the requests each time. ``close()`` frees them."""
-        MPI = self._MPI
         _check_same_peers("persistent_exchange", sends, recvs)
-        reqs = [self.comm.Recv_init([recvs[p], MPI.BYTE], source=p, tag=tag) for p in recvs]
-        reqs += [self.comm.Send_init([sends[p], MPI.BYTE], dest=p, tag=tag) for p in sends]
+        return self.persistent_routes([(p, 0, sends[p]) for p in sends],
+                                      [(p, 0, recvs[p]) for p in recvs], tag)
+
+    def exchange_routes(self, sends: list, recvs: list, tag: int = 14) -> list:
+        """Messages of unknown length told apart by tag, so that two may go to the same peer
+        (or to this rank itself): ``sends`` = [(dest, offset, array)], ``recvs`` = [(source,
+        offset)], message (dest, offset) with tag ``tag + offset``. ``Isend`` of each send,
+        ``Mprobe`` + ``Mrecv`` of each receive, ``Waitall``. Returns the received bytes (uint8
+        arrays) in ``recvs`` order."""
+        MPI = self._MPI
+        bufs = [(int(d), int(off), _as_bytes(a)) for d, off, a in sends]
+        reqs = [self.comm.Isend([b, MPI.BYTE], dest=d, tag=tag + off) for d, off, b in bufs]
+        out = []
+        status = MPI.Status()
+        for src, off in recvs:
+            msg = self.comm.Mprobe(source=int(src), tag=tag + int(off), status=status)
+            raw = np.empty(status.Get_count(MPI.BYTE), dtype=np.uint8)
+            msg.Recv([raw, MPI.BYTE])
+            out.append(raw)
+        MPI.Request.Waitall(reqs)
+        return out
+
+    def persistent_routes(self, sends: list, recvs: list, tag: int = 15) -> "PersistentExchange":
+        """A routed exchange over fixed buffers as MPI persistent requests: ``sends`` = [(dest,
+        offset, buf)], ``recvs`` = [(source, offset, buf)] (C-contiguous, each receive buffer
+        of exactly its message's size), tag ``tag + offset``; ``run()`` starts and completes
+        them all, ``close()`` frees them."""
+        MPI = self._MPI
+        reqs = [self.comm.Recv_init([b, MPI.BYTE], source=int(s), tag=tag + int(off))
+                for s, off, b in recvs]
+        reqs += [self.comm.Send_init([b, MPI.BYTE], dest=int(d), tag=tag + int(off))
+                 for d, off, b in sends]
 
         def run():
             MPI.Prequest.Startall(reqs)
@@ -378,95 +406,3 @@ class MpiComm:
             reqs.clear()
 
         return PersistentExchange(run, close)
-
-
-# ---------------------------------------------------------------------------
-# world_comm and launcher-mismatch detection
-# ---------------------------------------------------------------------------
-
-
-def _env_int(env, name: str) -> int | None:
-    try:
-        return int(env[name])
-    except (KeyError, ValueError):
-        return None
-
-
-def launcher_size(env=None) -> int | None:
-    """Number of processes an MPI launcher claims to have started, from the environment.
-
-    Looks at Open MPI (``OMPI_COMM_WORLD_SIZE``), MPICH/Hydra and other PMI
-    launchers (``PMI_SIZE``, ``MPI_LOCALNRANKS``) and Slurm
-    (``SLURM_STEP_NUM_TASKS`` / ``SLURM_NTASKS``, only when PMI/PMIx variables
-    show that srun launched us as an MPI task).  Returns ``None`` when no
-    launcher variable is present, else the largest size found (>= 1).
-    """
-    env = os.environ if env is None else env
-    if not any(k in env for k in LAUNCHER_ENV_VARS):
-        return None
-    sizes = [1]
-    for name in ("OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "MPI_LOCALNRANKS"):
-        v = _env_int(env, name)
-        if v is not None:
-            sizes.append(v)
-    pmi_present = any(k in env for k in ("PMI_RANK", "PMI_SIZE", "PMIX_RANK", "PMIX_NAMESPACE"))
-    if pmi_present:
-        v = _env_int(env, "SLURM_STEP_NUM_TASKS")
-        if v is None:
-            v = _env_int(env, "SLURM_NTASKS")
-        if v is not None:
-            sizes.append(v)
-    return max(sizes)
-
-
-def _mismatch_message(expected: int, MPI) -> str:
-    try:
-        lib = MPI.Get_library_version().strip().splitlines()[0].strip()
-    except Exception:  # pragma: no cover - extremely old MPI
-        lib = "<unknown>"
-    venv_mpiexec = os.path.join(os.path.dirname(sys.executable), "mpiexec")
-    return (
-        f"MPI launcher/library mismatch: the environment says a launcher started {expected} "
-        f"processes, but MPI_COMM_WORLD has size 1 in this process.\n"
-        f"  mpi4py uses: {lib}\n"
-        f"  mpirun on PATH: {shutil.which('mpirun')}\n"
-        f"  mpiexec on PATH: {shutil.which('mpiexec')}\n"
-        "The mpirun/mpiexec on PATH belongs to a different MPI than the one mpi4py uses, "
-        "so every process would run as a separate one-rank job.\n"
-        "Use the mpiexec from the same environment as this Python, e.g.\n"
-        "  $(python -c 'import sys,os;print(os.path.join(os.path.dirname(sys.executable),"
-        "\"mpiexec\"))') -n N python ...\n"
-        f"  (here: {venv_mpiexec})"
-    )
-
-
-def world_comm() -> SelfComm | MpiComm:
-    """Return the communicator for this job: ``MpiComm`` if it has > 1 rank, else ``SelfComm``.
-
-    Cheap path: if no launcher environment variable is present and
-    ``PDEM_FORCE_MPI`` is unset, mpi4py is not imported at all.  Otherwise
-    mpi4py is imported (initialising MPI); if the launcher claims several
-    processes but ``MPI_COMM_WORLD.size == 1``, ``LauncherMismatchError`` is
-    raised (the launcher belongs to a different MPI implementation).
-    """
-    expected = launcher_size()
-    force = bool(os.environ.get("PDEM_FORCE_MPI"))
-    if expected is None and not force:
-        return SelfComm()
-    try:
-        from mpi4py import MPI
-    except ImportError as exc:
-        if expected is not None and expected > 1:
-            raise LauncherMismatchError(
-                f"an MPI launcher started {expected} processes but mpi4py cannot be imported "
-                f"({exc}); every process would run as a separate one-rank job"
-            ) from exc
-        if force:
-            raise
-        return SelfComm()
-    size = MPI.COMM_WORLD.Get_size()
-    if size == 1 and expected is not None and expected > 1:
-        raise LauncherMismatchError(_mismatch_message(expected, MPI))
-    if size > 1:
-        return MpiComm(MPI.COMM_WORLD)
-    return SelfComm()

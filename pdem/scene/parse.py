@@ -63,7 +63,7 @@ def _parse_doc(doc: dict, text: str, source: str, name: str, overrides: tuple,
     names = tuple(m.name for m in materials)
     interactions = _parse_interactions(r, doc, names)
     check_walton_braun_restitution(r, contact, interactions)
-    walls = _parse_walls(r, doc, names)
+    walls = _parse_walls(r, doc, names, domain)
     inlets = _parse_inlets(r, doc, names, domain)
     particles = _parse_particles(r, doc, names, domain, required=not inlets and not stage)
     _check_pairs(r, interactions, walls, particles, inlets)

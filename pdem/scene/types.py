@@ -30,6 +30,7 @@ class SimulationSettings:
 class Domain:
     lo: Vec3
     hi: Vec3
+    periodic: Tuple[bool, bool, bool] = (False, False, False)   # axes that wrap (x, y, z)
 
 
 @dataclass(frozen=True)
@@ -162,6 +163,7 @@ class ParticleBlock(_Sized):
     file: Optional[ParticleFile] = None
     overlaps: str = "error"          # "allow": explicit / file particles may start in contact
     radius_distribution: Optional[RadiusDistribution] = None   # generated blocks only
+    fixed: bool = False              # never integrated (at rest for ever), but in contact
 
 
 @dataclass(frozen=True)
