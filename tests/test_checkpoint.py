@@ -514,3 +514,25 @@ def test_pour_restart_continues_insertion_identically(tmp_path):
     b = h5_datasets(tmp_path / "split" / "checkpoint.h5")
     assert a["insertion/state"] == b["insertion/state"] and b"\"inserted\": 70" in a["insertion/state"]
     assert len(a["particles/id"]) == 70
+
+
+def test_a_scene_resolved_before_later_keys_compares_equal():
+    """A checkpoint written before domain.periodic, cylinder and moving-wall keys, radius
+    distributions and fixed particles existed holds a resolved scene without them: read back,
+    they get their old values, so its physics equals the same scene's today (and not when one
+    of them really differs)."""
+    import copy
+    from pdem.io.checkpoint import LATER_KEYS, physics_digest, resolved_scene, with_later_keys
+    from pdem.scene import load_scene
+    full = resolved_scene(load_scene("sandpile"))
+    old = copy.deepcopy(full)
+    for section, keys in LATER_KEYS.items():
+        part = old.get(section)
+        for table in part if isinstance(part, list) else [part]:
+            for key in keys:
+                table.pop(key, None)
+    assert physics_digest(old) != physics_digest(full)
+    assert physics_digest(with_later_keys(copy.deepcopy(old))) == physics_digest(full)
+    periodic = copy.deepcopy(full)
+    periodic["domain"]["periodic"] = [True, False, False]
+    assert physics_digest(with_later_keys(copy.deepcopy(old))) != physics_digest(periodic)

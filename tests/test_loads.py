@@ -17,7 +17,8 @@ import pytest
 
 from pdem.engine.driver import run_simulation
 from pdem.engine.loads import LOAD_SUFFIXES, contact_frame
-from pdem.engine.simulation import DIAGNOSTIC_COLUMNS, Simulation
+from pdem.engine.simulation import Simulation
+from pdem.engine.state import DIAGNOSTIC_COLUMNS
 from pdem.scene import SceneError, load_scene, parse_scene
 
 from scene_blocks import ALUMINA_GLASS, alumina_pairs, plane

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from pdem.io import DiagnosticsLog
-from pdem.engine.simulation import DIAGNOSTIC_COLUMNS
+from pdem.engine.state import DIAGNOSTIC_COLUMNS
 
 
 def pdem(*args, cwd):

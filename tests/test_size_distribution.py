@@ -149,7 +149,8 @@ def test_lowest_levels_of_many_radii_equal_the_one_radius_programme():
     """The energy monitor's lowest centre level, for every radius of a distribution at once,
     equals the one-radius linear programme (sandpile box, gravity straight and tilted)."""
     from pdem.core.materials import material_index
-    from pdem.core.walls import WallSet, lowest_centre_level, lowest_centre_levels
+    from pdem.core.wall_checks import lowest_centre_level, lowest_centre_levels
+    from pdem.core.walls import WallSet
     from pdem.scene import load_scene
     sc = load_scene("sandpile")
     walls = WallSet.from_scene(sc, material_index(sc))

@@ -30,9 +30,8 @@ MASS = 4000.0 * 4.0 / 3.0 * math.pi * R ** 3
 
 def sliding_scene(friction: float, floor: bool = True, inlet: bool = False,
                   density: float = 4000.0, lo_x: float = -0.05) -> str:
-    """One alumina sphere at its equilibrium overlap on a glass floor (linear spring: overlap
-    m g / k exactly), moving at 1 m/s along x."""
-    z = R - MASS * G / K_LIN
+    """The scene of an alumina sphere on a glass floor (linear spring), without the sphere: the
+    first stage adds it (first_stage), later stages take it from the checkpoint."""
     text = f"""
 [simulation]
 dt = 2e-6

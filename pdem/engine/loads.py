@@ -149,3 +149,17 @@ def contact_frame(sim) -> dict | None:
     is_wall = merged["wall"] >= 0
     order = np.lexsort((merged["id_b"], merged["id_a"], merged["wall"], is_wall))
     return {k: np.ascontiguousarray(v[order]) for k, v in merged.items()}
+
+
+def install_wall_loads(sim, base_columns: tuple) -> None:
+    """Give ``sim`` what the loads on its named walls need: ``named_walls`` ((index, name)
+    pairs), ``named_wall_mask`` (n_walls,) bool, ``wall_load_columns``, ``diagnostic_columns``
+    (``base_columns`` then those) and ``restored_wall_loads`` (None; on a restart the (step,
+    loads) of the checkpoint, which the forces restored with it do not give:
+    pdem.engine.state.restore_bookkeeping)."""
+    sim.named_walls = named_walls(sim.scene)
+    sim.named_wall_mask = np.zeros(sim.walls.count, bool)
+    sim.named_wall_mask[[w for w, _ in sim.named_walls]] = True
+    sim.wall_load_columns = wall_load_columns(sim.named_walls)
+    sim.diagnostic_columns = list(base_columns) + list(sim.wall_load_columns)
+    sim.restored_wall_loads = None

@@ -11,8 +11,9 @@ import math
 
 import numpy as np
 
-from pdem.core.walls import (WALL_CYLINDER, WALL_PLANE, describe_wall, lowest_centre_level,
-                             lowest_centre_levels, rectangle_crossing, tube_crossing)
+from pdem.core.wall_checks import (lowest_centre_level, lowest_centre_levels,
+                                   rectangle_crossing, tube_crossing)
+from pdem.core.walls import WALL_CYLINDER, WALL_PLANE, describe_wall
 from pdem.engine.sizes import has_distributions
 
 # distinct radii above which lowest_potential evaluates the levels in one array operation
@@ -70,7 +71,7 @@ class Monitor:
     # ------------------------------------------------------------------ energy budget
     def lowest_level(self, radius: float) -> float:
         """Lowest height [m] along -g a sphere centre of ``radius`` can reach in this scene
-        (pdem.core.walls.lowest_centre_level; cached per radius)."""
+        (pdem.core.wall_checks.lowest_centre_level; cached per radius)."""
         key = float(radius)
         level = self._level_cache.get(key)
         if level is None:
@@ -92,7 +93,7 @@ class Monitor:
 
     def lowest_levels(self, radius: np.ndarray) -> np.ndarray:
         """``lowest_level`` of every radius of ``radius`` (n,) [m], computed at once
-        (pdem.core.walls.lowest_centre_levels; not cached)."""
+        (pdem.core.wall_checks.lowest_centre_levels; not cached)."""
         return lowest_centre_levels(self.walls, self._up, self.domain_lo, self.domain_hi, radius)
 
     def check_energy(self, step: int, time: float) -> None:
@@ -193,7 +194,7 @@ class Monitor:
     def note_rectangle_crossing(self, local: dict, n_owned: int, dt: float,
                                 wall_geometry: np.ndarray) -> None:
         """Local: record (for the next reduction) an owned particle whose last step crossed a
-        rectangle wall or a thin tube (pdem.core.walls.rectangle_crossing, tube_crossing)."""
+        rectangle wall or a thin tube (pdem.core.wall_checks.rectangle_crossing, tube_crossing)."""
         if self.pending_tunnel is not None:
             return
         i, w = rectangle_crossing(local["position"], local["velocity"], n_owned, dt,

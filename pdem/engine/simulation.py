@@ -35,23 +35,20 @@ from decomposition import BrickDecomposition, SelfComm
 from pdem.core.contact import pair_forces
 from pdem.core.forces import accumulate_forces, wall_forces
 from pdem.engine.generate import build_particles, check_regions_in_front
-from pdem.engine.loads import named_walls, wall_load_columns
+from pdem.engine.loads import install_wall_loads
 from pdem.engine.monitor import Monitor
-from pdem.engine.periodic import image_shifts, outside_box, wrap_into_box
-from pdem.engine.state import (decomposition_layout, gather_frame, global_state, restart_arrays,
-                               diagnostics_row, restart_metadata, restore_bookkeeping,
-                               restore_springs)
+from pdem.engine.periodic import image_shifts, wrap_into_box
+from pdem.engine.state import (DIAGNOSTIC_COLUMNS, decomposition_layout, diagnostics_row,
+                               gather_frame, global_state, remove_escaped, restart_arrays,
+                               restart_metadata, restore_bookkeeping, restore_springs,
+                               sorted_for_locality)
 from pdem.engine.stepping import advance_up_to
 from pdem.core.integrate import hold_fixed, kick, kick_drift
 from pdem.core.neighbor import (build_adjacency, build_pair_list, count_history_per_particle,
-                                locality_order, restore_history, store_history)
+                                restore_history, store_history)
 from pdem.core.moving_walls import WallMotion, moving_wall_forces
 from pdem.core.walls import build_wall_list
 from pdem.model import Model
-
-DIAGNOSTIC_COLUMNS = ["step", "time", "particles", "contacts", "wall_contacts",
-                      "max_kinetic_energy", "max_kinetic_energy_id", "total_kinetic_energy",
-                      "max_overlap_ratio", "removed", "imbalance", "wall_seconds"]
 
 # neighbour-list rebuilds between re-sorts of the owned rows into cell order (row order changes
 # no result, only memory locality)
@@ -98,14 +95,7 @@ class Simulation:
         self.domain_lo = model.domain_lo
         self.domain_hi = model.domain_hi
         # walls with a name get force and torque columns in the diagnostics (pdem.engine.loads)
-        self.named_walls = named_walls(scene)
-        self.named_wall_mask = np.zeros(self.walls.count, bool)
-        self.named_wall_mask[[w for w, _ in self.named_walls]] = True
-        self.wall_load_columns = wall_load_columns(self.named_walls)
-        self.diagnostic_columns = DIAGNOSTIC_COLUMNS + self.wall_load_columns
-        # (step, loads) of a checkpoint continued: the named walls' loads at its step, which
-        # the forces restored with it do not give (pdem.engine.state.restore_bookkeeping)
-        self.restored_wall_loads = None
+        install_wall_loads(self, DIAGNOSTIC_COLUMNS)
         self._periodic = model.is_periodic
 
         if restart is None:
@@ -218,7 +208,7 @@ class Simulation:
         # neighbours close in memory from the first step: a settled bed may not rebuild for
         # thousands of steps, each of which would otherwise pay for the scattered memory
         # access of rows in id (pour, spatially random) order
-        owned = self._sort_for_locality(owned)
+        owned = sorted_for_locality(owned, self.domain_lo, self.ghost_width)
         self._install(owned, initial=True, build_position=owned.pop("position_at_build", None))
         if restart is None:
             self._move_walls(0.0)
@@ -340,23 +330,7 @@ class Simulation:
             self.removed_energy += wrap_into_box(owned, self.domain_lo, self.domain_hi,
                                                  self.model.periodic, self.gravity)
         # particles that left the open domain box (along an axis that does not wrap) are removed
-        pos = owned["position"]
-        outside = outside_box(pos, self.domain_lo, self.domain_hi, self.model.periodic)
-        if outside.any():
-            self.monitor.note_tunnel(owned, np.flatnonzero(outside), removed=True)
-            self.removed_ids.extend(int(g) for g in owned["gid"][outside])
-            self.removed += int(outside.sum())
-            # the energy they carry out still counts in the energy balance
-            m = owned["mass"][outside]
-            v = owned["velocity"][outside]
-            e = 0.5 * m * np.einsum("ij,ij->i", v, v) - m * (pos[outside] @ self.gravity)
-            if self.rotation:
-                w = owned["angular_velocity"][outside]
-                e += 0.5 * owned["inertia"][outside] * np.einsum("ij,ij->i", w, w)
-            self.removed_energies.extend(float(x) for x in e)
-            self.removed_energy += float(e.sum())
-            keep = ~outside
-            owned = {k: np.ascontiguousarray(v[keep]) for k, v in owned.items()}
+        owned = remove_escaped(self, owned)
         inserted = False
         if self.inserter is not None and self.inserter.due(self.step + 1, self.time + self.dt):
             # new rows for the particles this rank owns; ids continue after every id used so far
@@ -371,16 +345,9 @@ class Simulation:
         # rows drift out of cell order only by what moves in skin/2 per rebuild: re-sort when a
         # batch arrives (appended rows) and every SORT_EVERY rebuilds, not at each rebuild
         if inserted or self.rebuilds % SORT_EVERY == 0:
-            owned = self._sort_for_locality(owned)
+            owned = sorted_for_locality(owned, self.domain_lo, self.ghost_width)
         self._install(owned)
         self.rebuilds += 1
-
-    def _sort_for_locality(self, owned: dict) -> dict:
-        """Owned rows in cell order (pdem.core.neighbor.locality_order); order changes no result."""
-        order = locality_order(owned["position"], owned["gid"], self.domain_lo, self.ghost_width)
-        if order is None:
-            return owned
-        return {k: np.ascontiguousarray(v[order]) for k, v in owned.items()}
 
     # ------------------------------------------------------------------ physics
     def _compute_forces(self) -> None:

@@ -210,6 +210,8 @@ def stage_state(ck, scene) -> tuple[dict, list[str]]:
         "pair_ids": pair_ids if h_new else np.zeros((0, 2), np.int64),
         "pair_springs": springs, "wall_springs": wall_springs,
         "n_total_initial": int(st["n_total_initial"]),
+        # fixed particles ([[particles]] fixed = true) stay fixed
+        **({"fixed": np.asarray(st["fixed"], bool)} if st.get("fixed") is not None else {}),
         # the stage's own clock, time step, widths and audit
         "step": 0, "time": 0.0, "dt": None, "skin": None, "ghost_width": None,
         "removed": 0, "removed_ids": np.zeros(0, np.int64),

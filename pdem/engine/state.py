@@ -14,11 +14,18 @@ import numpy as np
 from decomposition import BrickLayout
 
 from pdem.core.integrate import gravity_potential, kinetic_energy_stats
+from pdem.core.neighbor import locality_order
 from pdem.engine.loads import wall_load_row, wall_loads
 from pdem.engine.monitor import report_lost_particles
+from pdem.engine.periodic import outside_box
 
 if TYPE_CHECKING:
     from pdem.io.checkpoint import Checkpoint
+
+
+DIAGNOSTIC_COLUMNS = ["step", "time", "particles", "contacts", "wall_contacts",
+                      "max_kinetic_energy", "max_kinetic_energy_id", "total_kinetic_energy",
+                      "max_overlap_ratio", "removed", "imbalance", "wall_seconds"]
 
 
 def restart_arrays(restart: dict) -> dict:
@@ -374,3 +381,35 @@ def diagnostics_row(sim) -> dict:
     energy = float(sums[3] + sums[5] + sums[7])
     sim.monitor.last_energy = (energy, float(sums[6]), best, best_id)
     return row
+
+
+def remove_escaped(sim, owned: dict) -> dict:
+    """``owned`` without the rows whose centre left the open domain box (along an axis that
+    does not wrap); their ids, count and the energy each carries out (kinetic + gravitational,
+    -m x . g, + rotational) are booked in ``sim`` for the energy balance and the audit (this
+    rank only)."""
+    pos = owned["position"]
+    outside = outside_box(pos, sim.domain_lo, sim.domain_hi, sim.model.periodic)
+    if not outside.any():
+        return owned
+    sim.monitor.note_tunnel(owned, np.flatnonzero(outside), removed=True)
+    sim.removed_ids.extend(int(g) for g in owned["gid"][outside])
+    sim.removed += int(outside.sum())
+    m = owned["mass"][outside]
+    v = owned["velocity"][outside]
+    e = 0.5 * m * np.einsum("ij,ij->i", v, v) - m * (pos[outside] @ sim.gravity)
+    if sim.rotation:
+        w = owned["angular_velocity"][outside]
+        e += 0.5 * owned["inertia"][outside] * np.einsum("ij,ij->i", w, w)
+    sim.removed_energies.extend(float(x) for x in e)
+    sim.removed_energy += float(e.sum())
+    keep = ~outside
+    return {k: np.ascontiguousarray(a[keep]) for k, a in owned.items()}
+
+
+def sorted_for_locality(owned: dict, domain_lo, ghost_width: float) -> dict:
+    """Owned rows in cell order (pdem.core.neighbor.locality_order); order changes no result."""
+    order = locality_order(owned["position"], owned["gid"], domain_lo, ghost_width)
+    if order is None:
+        return owned
+    return {k: np.ascontiguousarray(v[order]) for k, v in owned.items()}

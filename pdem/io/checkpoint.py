@@ -114,6 +114,29 @@ class Checkpoint:
 
 
 # ------------------------------------------------------------------------------ scene identity
+# Scene keys added after checkpoint layout 2 was introduced, with the value a scene written
+# before them has: a checkpoint's resolved scene that lacks one gets it on reading, so that its
+# physics compares equal to the same scene read by this pdem (and its walls match in a stage).
+LATER_KEYS = {
+    "domain": {"periodic": [False, False, False]},
+    "walls": {"end1": [0.0, 0.0, 0.0], "end2": [0.0, 0.0, 0.0], "radius": 0.0, "side": "inner",
+              "motion": None, "rotation": None, "remove_at": None},
+    "particles": {"radius_distribution": None, "fixed": False},
+    "inlets": {"radius_distribution": None},
+}
+
+
+def with_later_keys(resolved: dict) -> dict:
+    """``resolved`` (a checkpoint's resolved scene) with every key of :data:`LATER_KEYS` it
+    lacks set to its value before the key existed."""
+    for section, keys in LATER_KEYS.items():
+        part = resolved.get(section)
+        for table in (part if isinstance(part, list) else [part] if isinstance(part, dict) else []):
+            for key, value in keys.items():
+                table.setdefault(key, json.loads(json.dumps(value)))
+    return resolved
+
+
 def resolved_scene(scene) -> dict:
     """The parsed scene (a dataclass) as a JSON-compatible dict (tuples become lists)."""
     return json.loads(json.dumps(dataclasses.asdict(scene)))
@@ -365,7 +388,7 @@ def _read_open(h5, path: Path) -> Checkpoint:
             raise CheckpointError(f"{where}: inconsistent checkpoint: /particles/{k} has shape "
                                   f"{a.shape}, expected {n} rows")
     try:
-        resolved = json.loads(resolved_text)
+        resolved = with_later_keys(json.loads(resolved_text))
     except ValueError as exc:
         raise CheckpointError(f"{where}: corrupt checkpoint: /scene/resolved: {exc}") from None
     state = {k.split("/", 1)[1]: v for k, v in datasets.items()}

@@ -12,8 +12,8 @@ from pdem.scene.reader import _SEED, _Reader, _count, _fmt, _interval
 from pdem.scene.parse_files import parse_file_block
 from pdem.scene.parse_sizes import describe_radius, parse_radius
 from pdem.scene.parse_walls import CYLINDER_KEYS, MOTION_KEYS, parse_cylinder, parse_motion
-from pdem.scene.types import (ARRANGEMENTS, MAX_COUNT, MAX_LENGTH, MAX_SPEED, MAX_SPIN,
-                              MAX_TIME, MIN_RADIUS, OVERLAP_POLICIES, WALL_KINDS, Domain, Inlet,
+from pdem.scene.types import (ARRANGEMENTS, MAX_COUNT, MAX_SPEED, MAX_SPIN,
+                              MAX_TIME, OVERLAP_POLICIES, WALL_KINDS, Domain, Inlet,
                               Interaction, ParticleBlock, Vec3, Wall)
 
 _PLANE_KEYS = ("kind", "point", "normal", "material", "name")

@@ -163,14 +163,6 @@ class _Reader:
             raise self.fail(path, f"must be a string, not {_type_name(value)}", value)
         return value
 
-    def boolean(self, table: dict, key: str, path: str, default: Any = _REQUIRED) -> Any:
-        value = self._get(table, key, path, default, "true or false")
-        if value is default and key not in table:
-            return default
-        if not isinstance(value, bool):
-            raise self.fail(path, f"must be true or false, not {_type_name(value)}", value)
-        return value
-
     def choice(self, table: dict, key: str, path: str, allowed: Tuple[str, ...],
                default: Any = _REQUIRED) -> str:
         options = ", ".join(_fmt(a) for a in allowed)

@@ -85,7 +85,7 @@ def bed_path(n: int) -> Path:
 
 
 def locality_order(pos):
-    """Row order of pdem's rebuild (Simulation._sort_for_locality): cells of the ghost width
+    """Row order of pdem's rebuild (pdem.engine.state.sorted_for_locality): cells of the ghost width
     (2R + skin), x-major, stable within a cell."""
     import numpy as np
     cell = 2.0 * RADIUS + 0.3 * RADIUS

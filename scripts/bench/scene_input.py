@@ -131,9 +131,9 @@ def pour_end_time(model, dt: float) -> float | None:
     """End of pouring [s]: the last batch of every inlet plus the fall time of a sphere from the
     top of the inlet (its centre one radius below the region's highest corner along -g, with
     the inlet's velocity) to the lowest level a centre can reach
-    (pdem.core.walls.lowest_centre_level); None without inlets."""
+    (pdem.core.wall_checks.lowest_centre_level); None without inlets."""
     import numpy as np
-    from pdem.core.walls import lowest_centre_level
+    from pdem.core.wall_checks import lowest_centre_level
     scene = model.scene
     if not scene.inlets:
         return None
