@@ -18,7 +18,7 @@ import pytest
 
 from pdem.scene import parse_scene
 
-EMBEDDED = ["pour", "sandpile", "sandpile-full", "sphere-on-plane", "two-spheres"]
+EMBEDDED = ["column-collapse", "pour", "sandpile", "sandpile-full", "sphere-on-plane", "two-spheres"]
 
 
 def pdem(*args, cwd, timeout=180):
