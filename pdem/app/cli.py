@@ -1,6 +1,6 @@
 """The ``pdem`` command (``python -m pdem``): the argument parser, and the dispatch to the
 commands (``run``: :mod:`pdem.app.run`; ``params``, ``scenes``, ``scene``: :mod:`pdem.app.info`;
-``plot``, ``sweep``, ``study``, ``export``: the modules of :data:`PLUGIN_COMMANDS`).
+``plot``, ``sweep``, ``study``, ``calibrate``, ``export``: the modules of :data:`PLUGIN_COMMANDS`).
 
 Exit status: see ``EXIT_STATUS_HELP``. Under MPI every rank runs this; only rank 0 prints, and
 an error on any rank ends every rank promptly.
@@ -26,6 +26,9 @@ PLUGIN_COMMANDS = {
     "sweep": ("pdem.app.sweep", "measure the speed-accuracy trade over stiffness reductions and time steps"),
     "study": ("pdem.app.study", "the paper's question over seeds: what a 10x and 100x stiffness "
                                 "reduction change in the pile, against the scatter"),
+    "calibrate": ("pdem.app.calibrate", "find the parameters that reproduce measured targets "
+                                        "(angle of repose, packing fraction), with their "
+                                        "uncertainty, over seeds"),
     "export": ("pdem.app.export", "write a frame of a run as a LAMMPS/LIGGGHTS data file or a CSV"),
 }
 
