@@ -171,8 +171,12 @@ def test_resumption_gives_the_uninterrupted_result(tmp_path):
     assert part.returncode == 0, part.stderr
     again = pdem(*common, "--budget", 4, "--out", "part", cwd=tmp_path)
     assert again.returncode == 2 and "--resume" in again.stderr
-    # a member left unfinished is continued from its folder
-    (tmp_path / "part" / "evaluations" / "e001" / "seed0" / "member.json").unlink()
+    # stopped after the members of evaluation 1 ended but before the record took it in: the
+    # resumed calibration proposes that point again and reads its member folder
+    path = tmp_path / "part" / "calibration.json"
+    rec = json.loads(path.read_text())
+    rec["evaluations"], rec["progress"] = rec["evaluations"][:1], rec["progress"][:1]
+    path.write_text(json.dumps(rec))
     resumed = pdem(*common, "--budget", 4, "--resume", "--out", "part", cwd=tmp_path)
     assert resumed.returncode == 0, resumed.stderr
     a = json.loads((tmp_path / "whole" / "calibration.json").read_text())

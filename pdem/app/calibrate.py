@@ -14,7 +14,7 @@ that the ensemble mean at the posterior mode is within every target's tolerance,
 parameters (the mode rounded to three significant digits, as ``calibrated.toml`` writes them)
 with fresh seeds (offsets from :data:`CONFIRM_OFFSET`), at the calibration's stiffness and at
 every ``--confirm-reduction``, the same seeds at each, so that the stiffness is the only
-difference (``OUT/confirm/r<R>/seed<k>``).
+difference (``OUT/confirm/<parameters>/r<R>/seed<k>``).
 
 ``--vary``: ``friction``, ``rolling_friction`` or ``restitution`` sets that key of every
 ``[[interactions]]`` entry; ``A-B.KEY`` only the entry of materials A and B (either order); a
@@ -369,7 +369,9 @@ def confirm(args, source, scene, targets, params, best: dict, reduction, dt, out
     for red in [reduction] + [r for r in args.confirm_reduction if r != reduction]:
         step = dt if red == reduction else scaled_step(scene, red)
         log(f"calibrate: confirming at reduction {red:g} (dt = {step:g} s) with {n} fresh seeds")
-        res = run_point(source, best, params, out_dir / "confirm" / f"r{red:g}",
+        # one folder per calibrated point: a resumed calibration may end at another one
+        tag = ",".join(f"{k}={v:g}" for k, v in best.items())
+        res = run_point(source, best, params, out_dir / "confirm" / tag / f"r{red:g}",
                         [CONFIRM_OFFSET + k for k in range(n)], reduction=red, dt=step,
                         duration=args.duration, overrides=args.set, ranks=args.ranks,
                         targets=targets, log=log)
