@@ -18,8 +18,11 @@ each evaluation is what it would hand back if stopped there):
   scatter as known noise, BAPE acquisition, posterior mode as the recommendation).
 * ``grainlearning``: GrainLearning's iterative Bayesian filter (``BayesianCalibration`` with a
   ``DynamicSystem``, SMC with ``ess_target`` 0.3, a Gaussian mixture proposal), batches of
-  ``--gl-samples`` evaluations; the recommendation is its most probable sample. Needs the
-  package (numpy < 2): run this script with a venv that has it.
+  ``--gl-samples`` evaluations; the recommendation is its most probable sample. The target is
+  passed as the second of two observation steps whose first (1) every sample matches: with a
+  single scalar observation GrainLearning 2.0.5 divides by the observations' range (zero) in
+  its error measure and stops with a ValueError. Needs the package (numpy < 2): run this
+  script with a venv that has it.
 * ``skopt``: scikit-optimize's ``gp_minimize`` on the squared standardized misfit
   ((y - y*) / tau)^2 with noise "gaussian"; recommendation: the best observed point.
 * ``scipy``: ``scipy.optimize.minimize_scalar(method="bounded")`` (1 parameter) or
@@ -125,13 +128,15 @@ def run_grainlearning(evaluate, lo, hi, target, tol, budget, seeds, samples=5):
         out = []
         for x in calib.system.param_data:
             out.append(evaluate(np.asarray(x))[0])
-        calib.system.set_sim_data(np.array(out).reshape(-1, 1, 1))
+        # two "steps": a first one that every sample matches (1) and the target; with one
+        # scalar observation GrainLearning's error measure divides by its range, zero
+        calib.system.set_sim_data(np.stack([np.ones(len(out)), out], axis=1)[:, None, :])
 
     calib = BayesianCalibration.from_dict({
         "num_iter": max(1, budget // samples), "callback": callback,
         "system": {"system_type": DynamicSystem, "param_names": [f"p{i}" for i in range(len(lo))],
                    "param_min": list(lo), "param_max": list(hi), "num_samples": samples,
-                   "obs_data": [target], "ctrl_data": [0.0], "sim_name": "cmp"},
+                   "obs_data": [[1.0, target]], "ctrl_data": [0.0, 1.0], "sim_name": "cmp"},
         "inference": {"Bayes_filter": {"ess_target": 0.3},
                       "sampling": {"max_num_components": 1, "random_state": 0}},
         "save_fig": -1})
