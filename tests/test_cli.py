@@ -18,7 +18,7 @@ import pytest
 
 from pdem.scene import parse_scene
 
-EMBEDDED = ["chute", "pour", "sandpile", "sandpile-full", "sphere-on-plane", "two-spheres"]
+EMBEDDED = ["chute", "column-collapse", "pour", "sandpile", "sandpile-full", "sphere-on-plane", "two-spheres"]
 
 
 def pdem(*args, cwd, timeout=180):
