@@ -162,7 +162,7 @@ def main(args, out, comm) -> int:
         except Exception as exc:  # the plot is a convenience; never fail a finished run on it
             say(f"  (kinetic_energy.png not written: {exc})")
         if not args.no_frames and "xdmf" in scene.output.formats and any(scene.simulation.gravity):
-            report_pile(scene, out_dir, say)
+            report_experiment(scene, out_dir, say)
         frames = {"xdmf": "particles.xmf", "vtu": "particles.pvd"}
         shown = ", ".join([str(out_dir / frames[f]) for f in scene.output.formats]
                           + ([str(out_dir / "contacts.pvd")] if scene.output.contacts else []))
@@ -198,6 +198,44 @@ def report_sizes(scene, sim, out_dir, say):
         return None
     write_size_report(rows, out_dir / "sizes.json")
     return out_dir / "sizes.json"
+
+
+def report_experiment(scene, out_dir: Path, say) -> None:
+    """The measure of a scene under gravity: a drum's dynamic angle of repose (drum.json) for a
+    scene with a horizontal drum, else the angle of repose of a pile (pile.json)."""
+    from pdem.analysis.drum import drum_geometry
+    if drum_geometry(scene) is not None:
+        report_drum(scene, out_dir, say)
+    else:
+        report_pile(scene, out_dir, say)
+
+
+def report_drum(scene, out_dir: Path, say) -> None:
+    """Dynamic angle of repose of a rotating drum (:mod:`pdem.analysis.drum`): mean and standard
+    deviation over the frames after the spin-up, in the run summary and in drum.json."""
+    from pdem.analysis.drum import measure_drum
+    from pdem.analysis.piles import frame_index
+    h5 = out_dir / "particles.h5"
+    if not h5.exists():
+        return
+    try:
+        result = measure_drum(out_dir, scene, frame_index(h5))
+    except Exception as exc:  # a convenience at the end of a finished run: never fail on it
+        say(f"  (dynamic angle of repose not measured: {exc})")
+        return
+    (out_dir / "drum.json").write_text(json.dumps(result, indent=2, default=float))
+    if result["mean_angle_deg"] is None:
+        say("  dynamic angle of repose: not measured (no frame with a free surface to fit)")
+    elif result["steady"]:
+        sd = result["std_angle_deg"]
+        say(f"  dynamic angle of repose, {result['drum']} (Fr = {result['froude']:.2g}): "
+            f"{deg(result['mean_angle_deg'])} +- {'-' if sd is None else f'{sd:.1f}'} (mean +- "
+            f"standard deviation of {result['frames_measured']} frames from t = "
+            f"{result['spin_up_time']:.3g} s)")
+    else:
+        say(f"  dynamic angle of repose, {result['drum']} (Fr = {result['froude']:.2g}): "
+            f"{deg(result['mean_angle_deg'])} on the last frame only: not steady (the run ends "
+            f"before the spin-up time {result['spin_up_time']:.3g} s)")
 
 
 def report_pile(scene, out_dir: Path, say) -> None:
