@@ -202,10 +202,14 @@ def report_sizes(scene, sim, out_dir, say):
 
 def report_experiment(scene, out_dir: Path, say) -> None:
     """The measure of a scene under gravity: a drum's dynamic angle of repose (drum.json) for a
-    scene with a horizontal drum, else the angle of repose of a pile (pile.json)."""
+    scene with a horizontal drum, a heap's angle of repose (heap.json) for a lifted cylinder,
+    else the angle of repose of a pile (pile.json)."""
     from pdem.analysis.drum import drum_geometry
+    from pdem.analysis.heap import heap_geometry
     if drum_geometry(scene) is not None:
         report_drum(scene, out_dir, say)
+    elif heap_geometry(scene) is not None:
+        report_heap(scene, out_dir, say)
     else:
         report_pile(scene, out_dir, say)
 
@@ -236,6 +240,29 @@ def report_drum(scene, out_dir: Path, say) -> None:
         say(f"  dynamic angle of repose, {result['drum']} (Fr = {result['froude']:.2g}): "
             f"{deg(result['mean_angle_deg'])} on the last frame only: not steady (the run ends "
             f"before the spin-up time {result['spin_up_time']:.3g} s)")
+
+
+def report_heap(scene, out_dir: Path, say) -> None:
+    """Angle of repose of the heap a lifted cylinder leaves (:mod:`pdem.analysis.heap`), on the
+    last frame: flank fit and centre-of-mass cross-check, in the run summary and heap.json."""
+    from pdem.analysis.heap import measure_heap
+    from pdem.analysis.piles import frame_index
+    h5 = out_dir / "particles.h5"
+    if not h5.exists():
+        return
+    try:
+        result = measure_heap(out_dir, scene, frame_index(h5))
+    except Exception as exc:  # a convenience at the end of a finished run: never fail on it
+        say(f"  (heap angle of repose not measured: {exc})")
+        return
+    (out_dir / "heap.json").write_text(json.dumps(result, indent=2, default=float))
+    if "error" in result:
+        say(f"  heap angle of repose: not measured ({result['error']})")
+        return
+    say(f"  heap angle of repose: {deg(result['angle_deg'])} (flank of the radial profile, "
+        f"{result['n_points']} points), {deg(result['com_angle_deg'])} (cone with the centre "
+        f"of mass at h/4); height {result['height'] * 1e3:.1f} mm, t = {result['time']:.3g} s"
+        + ("" if result["lifted"] else " (not at rest: the cylinder is still being lifted)"))
 
 
 def report_pile(scene, out_dir: Path, say) -> None:
