@@ -18,8 +18,8 @@ import pytest
 
 from pdem.scene import parse_scene
 
-EMBEDDED = ["chute", "column-collapse", "pour", "rotating-drum", "sandpile", "sandpile-full", "sphere-on-plane",
-            "two-spheres"]
+EMBEDDED = ["chute", "column-collapse", "cylinder-lift", "pour", "rotating-drum", "sandpile",
+            "sandpile-full", "sphere-on-plane", "two-spheres"]
 
 
 def pdem(*args, cwd, timeout=180):

@@ -1,9 +1,11 @@
 """``python -m pdem run``: read the scene, make the output folder, run the simulation, report.
 
 Every rank runs this; only rank 0 prints and writes files. After the run, rank 0 draws
-``kinetic_energy.png``, for a pile under gravity measures the angle of repose of the last
-frame (``pile.json``), and for a scene with radius distributions reports the radii created
-against the requested ones (``sizes.json``, :mod:`pdem.engine.sizes`).
+``kinetic_energy.png``, measures the experiment a scene under gravity is (a rotating drum's
+dynamic angle of repose, ``drum.json``; a lifted cylinder's heap, ``heap.json``; else the angle
+of repose of a pile on the last frame, ``pile.json``), and for a scene with radius
+distributions reports the radii created against the requested ones (``sizes.json``,
+:mod:`pdem.engine.sizes`).
 """
 from __future__ import annotations
 
