@@ -215,10 +215,13 @@ def driver_scene(args) -> int:
     from bench.scene_report import render_scene, update_scene_section, write_outputs
 
     codes = [c.strip() for c in (args.vs or "").split(",") if c.strip()]
-    if any(c != "liggghts" for c in codes):
-        raise SystemExit(f"--scene --vs: only liggghts is written from a scene, not {args.vs!r}")
+    if codes not in ([], ["liggghts"], ["lammps"]):
+        raise SystemExit(f"--scene --vs: liggghts or lammps (one of them), not {args.vs!r}")
     try:
         scene = load_scene(args.scene, overrides=args.set or ())
+        if codes == ["lammps"]:
+            from bench.scene_lammps import driver_scene_lammps
+            return driver_scene_lammps(args, scene)    # refuses what it cannot express
         probe = liggghts_scene_input(scene, [1]) if codes else None
     except (SceneError, UnsupportedScene) as exc:
         print(f"--scene: {exc}", file=sys.stderr)
