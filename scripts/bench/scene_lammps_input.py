@@ -230,15 +230,17 @@ def lammps_scene_input(scene, data_file: str, steps: int, dump_dir: str = "frame
         "pair_coeff * *", f"timestep {dt!r}",
     ]
     groups = []
+    if gnorm > 0:
+        groups.append(f"fix grav all gravity {gnorm!r} vector {float(g[0])!r} {float(g[1])!r} "
+                      f"{float(g[2])!r}")
     if base_ids:
+        # after fix gravity: LAMMPS runs the fixes' force hooks in the order they are defined,
+        # and freeze must zero the force after gravity has added to it
         groups += ["# the frozen base: pdem's fixed particles (ids = pdem ids + 1)",
                    "group base id " + " ".join(id_ranges(base_ids)),
                    "group layer subtract all base", "fix freeze base freeze"]
     else:
         groups += ["group layer union all"]
-    if gnorm > 0:
-        groups.append(f"fix grav all gravity {gnorm!r} vector {float(g[0])!r} {float(g[1])!r} "
-                      f"{float(g[2])!r}")
     tail = ["fix integr all nve/sphere", "compute vxl layer reduce ave vx",
             "compute ke all ke", "compute rke all erotate/sphere",
             "compute cn all contact/atom", "compute cns all reduce sum c_cn",
