@@ -15,7 +15,7 @@ import pytest
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
 sys.path.insert(0, str(SCRIPTS))
-from bench import report, scene_lammps, scene_lammps_input  # noqa: E402
+from bench import report, scene_bench, scene_lammps, scene_lammps_input  # noqa: E402
 from bench.scene_input import UnsupportedScene  # noqa: E402
 
 from pdem.core.damping import damping_ratio  # noqa: E402
@@ -94,6 +94,7 @@ def test_chute_box_base_gravity_and_run(chute):
     assert len(header) == len(inp.notes) >= 5
     assert any("m_eff is the free sphere's mass" in s for s in header)
     assert any("kt is constant" in s for s in header)
+    assert any("periodic box step by step" in s for s in header)
 
 
 def test_id_ranges():
@@ -122,6 +123,21 @@ def test_cli_refusal_is_exit_2(tmp_path):
     assert "contact.tangential = 'none'" in out.stderr
 
 
+def test_lammps_sections():
+    log = """Loop time of 0.365733 on 1 procs for 2000 steps with 2406 atoms
+
+Section |  min time  |  avg time  |  max time  |%varavg| %total
+---------------------------------------------------------------
+Pair    | 0.093223   | 0.093223   | 0.093223   |   0.0 | 25.49
+Neigh   | 0          | 0          | 0          |   0.0 |  0.00
+Other   |            | 0.03619    |            |       |  9.90
+
+Nlocal:        2406.00 ave        2406 max        2406 min
+"""
+    assert scene_lammps.lammps_sections(log) == {"Pair": pytest.approx(0.2549), "Neigh": 0.0,
+                                                 "Other": pytest.approx(0.099)}
+
+
 def test_layer_stats_closed_form():
     pos = np.array([[0, 0, 1.0], [0, 0, 3.0], [0, 0, 0.5]])
     vel = np.array([[1.0, 0, 0], [3.0, 4.0, 0], [9.0, 9.0, 9.0]])
@@ -139,9 +155,15 @@ def test_report_block_and_benchmarks_update(tmp_path, monkeypatch, chute):
         r = {"wall_s": s, "ranks": 1, "final": {"contacts": 10},
              "final_stats": {"layer": 2000, "mean_vx": 0.1, "mean_z": 0.01, "ke": 1e-3, "rke": 1e-4}}
         if code == "pdem":
-            return {**r, "particle_steps_per_s_run": 2406 * 1000 / s}
-        return {**r, "particle_steps_per_s": 2406 * 1000 / s, "cpu_share": 0.9,
-                "thermo_end": {"cns": 22.0}, "final": r["final_stats"]}
+            timers = dict.fromkeys(scene_bench.PDEM_TIMERS, 0.0)
+            timers["pairs"] = 0.25 * s
+            return {**r, "particle_steps_per_s_run": 2406 * 1000 / s, "steps": 1000,
+                    "rebuilds": 3, "phases": [{"timers": timers, "python_s": 0.5 * s,
+                                                "cpu_s": 0.8 * s}]}
+        return {**r, "particle_steps_per_s": 2406 * 1000 / s, "cpu_share": 0.9, "steps": 1000,
+                "thermo_end": {"cns": 22.0}, "final": r["final_stats"], "neighbour_builds": 4,
+                "sections": {"Pair": 0.6, "Neigh": 0.1, "Comm": 0.1, "Modify": 0.15,
+                             "Output": 0.0, "Other": 0.05}}
 
     series = {1: [{"pdem": run("pdem", 10.0), "lammps": run("lammps", 5.0)},
                   {"pdem": run("pdem", 10.0), "lammps": run("lammps", 7.0)},
@@ -157,8 +179,13 @@ def test_report_block_and_benchmarks_update(tmp_path, monkeypatch, chute):
                                inp.coefficients)
     assert text.startswith(scene_lammps.LAMMPS_BEGIN) and text.endswith(scene_lammps.LAMMPS_END)
     assert "| 1 | 10.0, 10.0 | 5.0, 7.0 |" in text and "**0.60**" in text
+    assert "| 0.80 / 0.90, 0.80 / 0.90 |" in text
     assert "load average 2.50 at the start, 3.00 at the end" in text
     assert "| pair contacts | 10 | 11 |" in text
+    (pd_row,) = [s for s in text.splitlines() if s.startswith("| 1 | pdem |")]
+    assert "| 25.0 % |" in pd_row and pd_row.endswith("| 50.0 % | 3.0 |")
+    (lm_row,) = [s for s in text.splitlines() if s.startswith("| 1 | LAMMPS |")]
+    assert "Pair 60.0 %" in lm_row and lm_row.endswith(" 4.0 |")
     md = tmp_path / "BENCHMARKS.md"
     md.write_text("# b\n\n<!-- bench:scene:begin -->\nkeep\n<!-- bench:scene:end -->\n")
     monkeypatch.setattr(report, "BENCHMARKS_MD", md)

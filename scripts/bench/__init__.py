@@ -36,6 +36,8 @@ Usage
     python scripts/bench --scene sandpile|FILE [--vs liggghts] [--set KEY=VALUE] [--ranks 1,2]
                          [--rounds R] [--duration S] [--rest-ke J] [--out DIR]
                          [--update-benchmarks]
+    python scripts/bench --scene chute --vs lammps [--ranks 1,2] [--rounds R] [--steps N]
+                         [--out DIR] [--update-benchmarks]
 
 ``--rounds K`` launches each rank count K times, alternating (1, 2, 1, 2, ...), and pools the
 windows, so that drifts of a shared machine's load hit every rank count alike. Each window also
@@ -63,7 +65,13 @@ per phase (pouring / settling / at rest, derived from the scene: ``scene_bench``
 rectangles as STL meshes, inlets with pdem's batches, the model; scenes it cannot express are
 refused with the features named), interleaved per ``--rounds`` and ``--ranks``; tables, CSV and
 JSON go to ``--out`` (``scene_report``), ``--update-benchmarks`` rewrites the "Whole scene"
-block of BENCHMARKS.md.
+block of BENCHMARKS.md. ``--scene chute --vs lammps`` (a scene without walls or inlets, one
+material, equal spheres) runs pdem and LAMMPS's ``pair_style gran/hooke/history`` for
+``--steps`` steps from pdem's own step-0 state (``pdem export``), with the fixed particles
+under ``fix freeze`` and the periodic axes as ``boundary p`` (``scene_lammps_input``), launches
+interleaved per ``--rounds`` and ``--ranks``, and reports particle-steps/s of both, the median
+of the per-pair speed ratios and the layer's mean x velocity and kinetic energy at the end
+(``scene_lammps``; ``--update-benchmarks`` rewrites the "chute against LAMMPS" block).
 
 Ranks > 1 run as ``mpiexec -n R python scripts/bench --worker time ...`` subprocesses (the
 mpiexec next to the Python executable, from the ``mpich`` wheel); rank 0 prints one line
@@ -76,5 +84,7 @@ benchmark), ``other_codes`` (LIGGGHTS and LAMMPS: data files, inputs, logs, runs
 ``compare`` (``--vs``: pdem against them), ``report`` (summaries, tables, BENCHMARKS.md),
 ``scene_input`` (the LIGGGHTS input of a scene), ``scene_bench`` (``--scene``: phases, the pdem
 worker, the LIGGGHTS launch, the interleaved rounds), ``scene_report`` (its tables and files),
+``scene_lammps_input`` (the LAMMPS input of a scene), ``scene_lammps`` (``--scene --vs
+lammps``: the export, the launches, the report),
 ``cli`` (the options). Importing the package imports none of them.
 """

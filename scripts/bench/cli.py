@@ -64,7 +64,9 @@ def main(argv=None) -> int:
                    help="a pdem scene (file or embedded name, e.g. sandpile): run it whole, pouring "
                         "included, timed per phase (pouring / settling / at rest); with --vs "
                         "liggghts against the LIGGGHTS input written from it, interleaved per "
-                        "--rounds and --ranks (see BENCHMARKS.md, 'Whole scene')")
+                        "--rounds and --ranks (see BENCHMARKS.md, 'Whole scene'); with --vs "
+                        "lammps (e.g. the chute) against LAMMPS's gran/hooke/history from "
+                        "pdem's initial state for --steps steps")
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="--scene: change the scene as `pdem run --set` does (repeatable)")
     p.add_argument("--duration", type=float, default=None,

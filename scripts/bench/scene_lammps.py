@@ -74,6 +74,23 @@ def lammps_final_stats(dump: Path, base_ids) -> dict:
                        stack("omegax", "omegay", "omegaz"), d["radius"], d["mass"], free)
 
 
+def lammps_sections(log: str) -> dict:
+    """The last ``MPI task timing breakdown`` table of a LAMMPS log (rows ``Name | min | avg |
+    max | %varavg | %total``): {section: share of the Loop time [-]} from the %total column."""
+    out: dict = {}
+    for line in log.splitlines():
+        if line.startswith("Section |"):
+            out = {}
+            continue
+        f = [x.strip() for x in line.split("|")]
+        if len(f) == 6 and f[0].isalpha() and f[0] != "Section":
+            try:
+                out[f[0]] = float(f[5]) / 100.0
+            except ValueError:
+                continue
+    return out
+
+
 # ------------------------------------------------------------------------------ launches
 def export_initial(run_dir: Path, data: Path) -> None:
     """``python -m pdem export RUN_DIR --step 0 --format lammps-data DATA`` (pdem's CLI)."""
@@ -128,7 +145,7 @@ def lammps_scene_run(scene, data: Path, steps: int, ranks: int, work: Path, time
         shutil.rmtree(work / "frames", ignore_errors=True)
     return {"code": "lammps", "ranks": ranks, "steps": lp["steps"], "atoms": lp["atoms"],
             "wall_s": lp["wall_s"], "particle_steps_per_s": lp["atoms"] * lp["steps"] / lp["wall_s"],
-            "cpu_share": cpu[-1] if cpu else None, "breakdown": det["breakdown"],
+            "cpu_share": cpu[-1] if cpu else None, "sections": lammps_sections(log),
             "neighbour_builds": det["neighbour_builds"], "thermo_end": thermo.get(steps, {}),
             "final": final, "launch_s": total, "coefficients": inp.coefficients,
             "notes": inp.notes, "workdir": str(work), "command": " ".join(cmd)}
@@ -163,8 +180,42 @@ def speed_rows(series: dict) -> list[dict]:
                      "pdem_pps": statistics.median(r["pdem"]["particle_steps_per_s_run"] for r in ok),
                      "lammps_pps": statistics.median(r["lammps"]["particle_steps_per_s"] for r in ok),
                      "lammps_cpu": [r["lammps"]["cpu_share"] for r in ok],
+                     "pdem_cpu": [r["pdem"]["phases"][0]["cpu_s"] / r["pdem"]["wall_s"]
+                                  for r in ok],
                      "ratios": ratios, "ratio_median": statistics.median(ratios)})
     return rows
+
+
+def breakdown_table(series: dict) -> str:
+    """Per rank count: pdem's shares per timer and its rebuilds, LAMMPS's per section and its
+    neighbour-list builds (per 1000 steps)."""
+    from bench.scene_bench import PDEM_TIMERS
+    timers = [t for t in PDEM_TIMERS if t != "insertion"] + ["python"]
+    parts = ("Pair", "Neigh", "Comm", "Modify", "Output", "Other")
+    out = ["| ranks | code | " + " | ".join(timers) + " | rebuilds / 1000 steps |",
+           "|---:|---|" + "---:|" * (len(timers) + 1)]
+    for ranks, runs in series.items():
+        pds = [r["pdem"] for r in runs if r.get("pdem")]
+        lgs = [r["lammps"] for r in runs if r.get("lammps")]
+        if pds:
+            cells = []
+            for t in timers:
+                cells.append(statistics.median(
+                    (p["phases"][0]["python_s"] if t == "python" else p["phases"][0]["timers"][t])
+                    / p["wall_s"] for p in pds))
+            rb = statistics.median(1000.0 * p["rebuilds"] / p["steps"] for p in pds)
+            out.append(f"| {ranks} | pdem | " + " | ".join(f"{100 * c:.1f} %" for c in cells)
+                       + f" | {rb:.1f} |")
+        if lgs:
+            sec = [statistics.median(q["sections"].get(k, float("nan")) for q in lgs)
+                   for k in parts]
+            builds = [q["neighbour_builds"] for q in lgs if q.get("neighbour_builds") is not None]
+            rb = (statistics.median(1000.0 * b / q["steps"] for b, q in zip(builds, lgs))
+                  if builds else float("nan"))
+            out.append(f"| {ranks} | LAMMPS | " + ", ".join(
+                f"{k} {100 * v:.1f} %" for k, v in zip(parts, sec)) + " |"
+                + " |" * (len(timers) - 1) + f" {rb:.1f} |")
+    return "\n".join(out)
 
 
 def _f(xs, fmt=".1f"):
@@ -186,15 +237,21 @@ def render(series, scene, dt, steps, args, info, version, command, load_end, not
            f"count: {args.rounds}. pdem: wall time of `run_simulation` (diagnostics every "
            f"{int(scene.output.diagnostics_every)} steps, frames every "
            f"{scene.output.interval:g} s); LAMMPS: `Loop time` (thermo and dumps at the same "
-           "intervals). Particle-steps/s count all particles, the fixed base included.", "",
+           "intervals). Particle-steps/s count all particles, the fixed base included; CPU share = "
+           "the process's CPU seconds / wall seconds (below 1: other processes took the "
+           "core).", "",
            "| ranks | pdem [s] | LAMMPS [s] | pdem particle-steps/s | LAMMPS particle-steps/s "
-           "| LAMMPS CPU share | pdem / LAMMPS speed per pair | median |",
+           "| CPU share pdem / LAMMPS | pdem / LAMMPS speed per pair | median |",
            "|---:|---|---|---:|---:|---|---|---:|"]
     for r in rows:
-        cpu = ", ".join("-" if c is None else f"{c:.2f}" for c in r["lammps_cpu"])
+        cpu = ", ".join(f"{a:.2f} / " + ("-" if c is None else f"{c:.2f}")
+                        for a, c in zip(r["pdem_cpu"], r["lammps_cpu"]))
         out.append(f"| {r['ranks']} | {_f(r['pdem_s'])} | {_f(r['lammps_s'])} | "
                    f"{r['pdem_pps']:,.0f} | {r['lammps_pps']:,.0f} | {cpu} | "
                    f"{_f(r['ratios'], '.2f')} | **{r['ratio_median']:.2f}** |")
+    out += ["", "Where the time goes (median share of the run's wall time over launches; pdem: "
+            "`Simulation.timers`, Python between kernels = wall time minus the timers; LAMMPS: "
+            "its timing breakdown's %total):", "", breakdown_table(series)]
     first = next((r for rs in series.values() for r in rs if r.get("pdem") and r.get("lammps")),
                  None)
     if first is not None:

@@ -137,7 +137,7 @@ def id_ranges(ids) -> list[str]:
     return [f"{a}:{b}" if b > a else str(a) for a, b in out]
 
 
-def lammps_notes(coef: dict, has_base: bool) -> list[str]:
+def lammps_notes(coef: dict, has_base: bool, periodic: bool = False) -> list[str]:
     """What still differs between pdem and the written LAMMPS input."""
     notes = [
         f"normal force: the same law (kn = pdem's linear_stiffness; gamman = 2 zeta sqrt(kn / "
@@ -160,6 +160,11 @@ def lammps_notes(coef: dict, has_base: bool) -> list[str]:
             "freeze), pdem's M* = m/2 (the fixed sphere's own mass), so with the one gamman "
             "LAMMPS's normal and tangential dashpots there are 2x pdem's (damping ratios, "
             "relative to the moving mass m: sqrt(2) zeta in LAMMPS, zeta / sqrt(2) in pdem)")
+    if periodic:
+        notes.append(
+            "stepping: pdem runs a periodic box step by step, in Python between the kernels, "
+            "with its ghosts (the box's own images) refreshed every step "
+            "(pdem.engine.simulation: no compiled quiet steps); LAMMPS steps in C++ as always")
     notes += [
         "several ranks: LAMMPS's own processor grid and its ghost exchange; pdem's "
         "decomposition of the box (pdem.model.Model.decomposition_grid)",
@@ -206,7 +211,7 @@ def lammps_scene_input(scene, data_file: str, steps: int, dump_dir: str = "frame
     coef = lammps_hooke_coefficients(kn, float(row[P_ZETA_N]), float(row[P_G_EFF]), r_eff,
                                      m_eff, delta_ref)
     mu = float(row[P_MU])
-    notes = lammps_notes(coef, bool(base_ids))
+    notes = lammps_notes(coef, bool(base_ids), model.is_periodic)
     diag_every = int(scene.output.diagnostics_every)
     frame_every = max(1, int(round(scene.output.interval / dt)))
     gnorm = float(np.linalg.norm(g))
