@@ -78,7 +78,8 @@ def test_chute_box_base_gravity_and_run(chute):
                  "group base id 1:406", "group layer subtract all base", "fix freeze base freeze",
                  "fix integr all nve/sphere", "thermo 500", "run 5000"):
         assert line in t.splitlines(), line
-    assert inp.dt == DT and inp.skin == pytest.approx(0.3 * R) and inp.base_ids == list(range(1, 407))
+    assert inp.dt == DT and inp.skin == pytest.approx(0.3 * R)
+    assert inp.base_ids == list(range(1, 407))
     (grav,) = _lines(t, "fix grav ")
     f = grav.split()
     assert f[:4] == ["fix", "grav", "all", "gravity"] and f[5] == "vector"
@@ -153,7 +154,8 @@ def test_report_block_and_benchmarks_update(tmp_path, monkeypatch, chute):
 
     def run(code, s):
         r = {"wall_s": s, "ranks": 1, "final": {"contacts": 10},
-             "final_stats": {"layer": 2000, "mean_vx": 0.1, "mean_z": 0.01, "ke": 1e-3, "rke": 1e-4}}
+             "final_stats": {"layer": 2000, "mean_vx": 0.1, "mean_z": 0.01, "ke": 1e-3,
+                             "rke": 1e-4}}
         if code == "pdem":
             timers = dict.fromkeys(scene_bench.PDEM_TIMERS, 0.0)
             timers["pairs"] = 0.25 * s

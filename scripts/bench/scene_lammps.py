@@ -144,7 +144,8 @@ def lammps_scene_run(scene, data: Path, steps: int, ranks: int, work: Path, time
     if not keep_frames:
         shutil.rmtree(work / "frames", ignore_errors=True)
     return {"code": "lammps", "ranks": ranks, "steps": lp["steps"], "atoms": lp["atoms"],
-            "wall_s": lp["wall_s"], "particle_steps_per_s": lp["atoms"] * lp["steps"] / lp["wall_s"],
+            "wall_s": lp["wall_s"],
+            "particle_steps_per_s": lp["atoms"] * lp["steps"] / lp["wall_s"],
             "cpu_share": cpu[-1] if cpu else None, "sections": lammps_sections(log),
             "neighbour_builds": det["neighbour_builds"], "thermo_end": thermo.get(steps, {}),
             "final": final, "launch_s": total, "coefficients": inp.coefficients,
@@ -177,8 +178,10 @@ def speed_rows(series: dict) -> list[dict]:
         ratios = [r["lammps"]["wall_s"] / r["pdem"]["wall_s"] for r in ok]
         rows.append({"ranks": ranks, "pdem_s": [r["pdem"]["wall_s"] for r in ok],
                      "lammps_s": [r["lammps"]["wall_s"] for r in ok],
-                     "pdem_pps": statistics.median(r["pdem"]["particle_steps_per_s_run"] for r in ok),
-                     "lammps_pps": statistics.median(r["lammps"]["particle_steps_per_s"] for r in ok),
+                     "pdem_pps": statistics.median(r["pdem"]["particle_steps_per_s_run"]
+                                                   for r in ok),
+                     "lammps_pps": statistics.median(r["lammps"]["particle_steps_per_s"]
+                                                     for r in ok),
                      "lammps_cpu": [r["lammps"]["cpu_share"] for r in ok],
                      "pdem_cpu": [r["pdem"]["phases"][0]["cpu_s"] / r["pdem"]["wall_s"]
                                   for r in ok],
