@@ -30,6 +30,13 @@ R_c = 16 R, which the flat contact leaves out.
 
 A wall with kind ``WALL_REMOVED`` (a gate after its ``remove_at`` time,
 pdem.core.moving_walls) is nowhere: its separation is +inf.
+
+A ``mesh`` wall (pdem.scene.meshes) keeps a row of kind ``WALL_MESH`` at its scene index, which
+touches nothing (+inf), and its triangles are rows of kind ``WALL_TRIANGLE`` after all the
+scene's walls (the rows 0 .. n_scene - 1 stay the scene's walls, in order). A triangle is
+two-sided: the distance to its closest point (pdem.core.triangles); which of a mesh's
+touching triangles give a contact is decided by pdem.core.mesh_walls. Every rank holds every
+triangle (meshes are replicated, not split with the decomposition).
 """
 from __future__ import annotations
 
@@ -39,10 +46,14 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from pdem.core.triangles import triangle_closest
+
 WALL_PLANE = 0
 WALL_RECTANGLE = 1
 WALL_CYLINDER = 2
 WALL_REMOVED = 3      # a wall taken out of the scene (pdem.core.moving_walls): touches nothing
+WALL_TRIANGLE = 4     # one triangle of a mesh wall
+WALL_MESH = 5         # a mesh wall's own row: touches nothing (its triangles do)
 
 # cylinder sides (G_SIDE)
 SIDE_INNER = 0
@@ -60,7 +71,11 @@ class WallSet:
     axis from end1 to end2); axis1, axis2 (n_w, 3) unit edge directions (rectangles; cylinder:
     two unit vectors normal to the axis, a right-handed frame with it); length1, length2 (n_w,)
     edge lengths [m] (cylinder: length1 its length); radius (n_w,) cylinder radius [m] (0
-    otherwise); side (n_w,) int32 cylinder side (SIDE_*).
+    otherwise); side (n_w,) int32 cylinder side (SIDE_*). Triangles: point A, axis1 = B - A,
+    axis2 = C - A (not unit), normal ab x ac / |ab x ac|; vertex (n_w, 3) the global vertex
+    numbers of A, B, C (-1 for other walls), which tell the mesh contact rules which triangles
+    share an edge or a vertex. names: one per scene wall; meshes: {scene wall index:
+    (vertices (n_v, 3), triangles (n_t, 3), first row)}.
     """
 
     kind: np.ndarray
@@ -74,12 +89,18 @@ class WallSet:
     names: list
     radius: np.ndarray = None
     side: np.ndarray = None
+    vertex: np.ndarray = None
+    meshes: dict = None
 
     def __post_init__(self):
         if self.radius is None:
             self.radius = np.zeros(self.count)
         if self.side is None:
             self.side = np.zeros(self.count, np.int32)
+        if self.vertex is None:
+            self.vertex = np.full((self.count, 3), -1.0)
+        if self.meshes is None:
+            self.meshes = {}
 
     @property
     def count(self) -> int:
@@ -99,11 +120,19 @@ class WallSet:
         g[:, G_MATERIAL] = self.material
         g[:, G_RADIUS] = self.radius
         g[:, G_SIDE] = self.side
+        g[:, G_VERTEX:G_VERTEX + 3] = self.vertex
         return g
 
+    @property
+    def has_meshes(self) -> bool:
+        return bool(self.meshes)
+
     @classmethod
-    def from_scene(cls, scene, material_index: dict[str, int]) -> "WallSet":
-        n = len(scene.walls)
+    def from_scene(cls, scene, material_index: dict[str, int], meshes=None) -> "WallSet":
+        """The scene's walls; ``meshes``: {wall index: (vertices, triangles)} of its mesh walls
+        (pdem.scene.meshes.scene_meshes), required when it has some."""
+        meshes = meshes or {}
+        n = len(scene.walls) + sum(len(t) for _, t in meshes.values())
         kind = np.zeros(n, np.int32)
         material = np.zeros(n, np.int32)
         point = np.zeros((n, 3))
@@ -114,11 +143,26 @@ class WallSet:
         length2 = np.zeros(n)
         radius = np.zeros(n)
         side = np.zeros(n, np.int32)
+        vertex = np.full((n, 3), -1.0)
         names = []
+        placed = {}
+        row = len(scene.walls)
+        first_vertex = 0
         for w, wall in enumerate(scene.walls):
             material[w] = material_index[wall.material]
             names.append(wall.name or f"walls[{w}]")
-            if wall.kind == "cylinder":
+            if wall.kind == "mesh":
+                kind[w] = WALL_MESH
+                v, t = meshes[w]
+                rows = slice(row, row + len(t))
+                kind[rows] = WALL_TRIANGLE
+                material[rows] = material[w]
+                point[rows], axis1[rows], axis2[rows], normal[rows] = triangle_frames(v, t)
+                vertex[rows] = t + first_vertex
+                placed[w] = (v, t, row)
+                row += len(t)
+                first_vertex += len(v)
+            elif wall.kind == "cylinder":
                 kind[w] = WALL_CYLINDER
                 point[w], normal[w], axis1[w], axis2[w], length1[w] = cylinder_frame(
                     wall.end1, wall.end2)
@@ -141,13 +185,17 @@ class WallSet:
                 c = np.cross(e1, e2)
                 normal[w] = c / np.linalg.norm(c)
         return cls(kind, material, point, normal, axis1, axis2, length1, length2, names,
-                   radius, side)
+                   radius, side, vertex, placed)
 
     def as_dicts(self) -> list[dict]:
         """Walls as plain dicts (for the wall VTU writer; a removed wall is ``{"kind":
         "removed"}``, so that the list stays indexed by wall)."""
         out = []
-        for w in range(self.count):
+        for w in range(len(self.names)):       # the scene's walls; a mesh is one entry
+            if self.kind[w] == WALL_MESH:
+                v, t, _ = self.meshes[w]
+                out.append({"kind": "mesh", "points": v, "triangles": t, "name": self.names[w]})
+                continue
             if self.kind[w] == WALL_REMOVED:
                 out.append({"kind": "removed", "name": self.names[w]})
                 continue
@@ -178,7 +226,31 @@ G_LENGTH2 = 14
 G_MATERIAL = 15
 G_RADIUS = 16      # cylinder radius [m]
 G_SIDE = 17        # cylinder side (SIDE_*)
-G_COLUMNS = 18
+G_VERTEX = 18      # 3 columns: a triangle's global vertex numbers (-1 otherwise)
+G_COLUMNS = 21
+
+
+def triangle_frames(vertices, triangles):
+    """(A, B - A, C - A, unit normal), each (n_t, 3), of the triangles (n_t, 3) of vertex rows
+    of ``vertices`` (n_v, 3) [m]: the triangle rows of the geometry (WallSet docstring)."""
+    a = vertices[triangles[:, 0]]
+    ab = vertices[triangles[:, 1]] - a
+    ac = vertices[triangles[:, 2]] - a
+    cross = np.cross(ab, ac)
+    return a, ab, ac, cross / np.linalg.norm(cross, axis=1)[:, None]
+
+
+def triangle_geometry(vertices, triangles) -> np.ndarray:
+    """Packed geometry rows (n_t, G_COLUMNS) of one mesh's triangles (vertex numbers from 0)."""
+    g = np.zeros((len(triangles), G_COLUMNS))
+    g[:, G_KIND] = WALL_TRIANGLE
+    a, ab, ac, n = triangle_frames(vertices, triangles)
+    g[:, G_POINT:G_POINT + 3] = a
+    g[:, G_AXIS1:G_AXIS1 + 3] = ab
+    g[:, G_AXIS2:G_AXIS2 + 3] = ac
+    g[:, G_NORMAL:G_NORMAL + 3] = n
+    g[:, G_VERTEX:G_VERTEX + 3] = triangles
+    return g
 
 
 def cylinder_frame(end1, end2):
@@ -245,7 +317,8 @@ def wall_separation(x, y, z, geom, w):
     geom: (n_walls, G_COLUMNS) packed geometry (WallSet.geometry). Returns (d, nx, ny, nz).
     Planes: signed distance along the plane normal. Rectangles: distance to the nearest point of
     the plate, normal along the connecting line (the plate normal when the centre lies on it).
-    Cylinders: ``cylinder_separation``; removed walls: +inf."""
+    Cylinders: ``cylinder_separation``; triangles: the closest point (pdem.core.triangles);
+    removed walls and mesh rows: +inf."""
     rx = x - geom[w, G_POINT]
     ry = y - geom[w, G_POINT + 1]
     rz = z - geom[w, G_POINT + 2]
@@ -257,7 +330,13 @@ def wall_separation(x, y, z, geom, w):
     if geom[w, G_KIND] != WALL_RECTANGLE:
         if geom[w, G_KIND] == WALL_CYLINDER:
             return cylinder_separation(rx, ry, rz, geom, w)
-        return math.inf, 0.0, 0.0, 1.0          # WALL_REMOVED
+        if geom[w, G_KIND] == WALL_TRIANGLE:
+            d, nx, ny, nz, _ = triangle_closest(
+                rx, ry, rz, geom[w, G_AXIS1], geom[w, G_AXIS1 + 1], geom[w, G_AXIS1 + 2],
+                geom[w, G_AXIS2], geom[w, G_AXIS2 + 1], geom[w, G_AXIS2 + 2],
+                geom[w, G_NORMAL], geom[w, G_NORMAL + 1], geom[w, G_NORMAL + 2])
+            return d, nx, ny, nz
+        return math.inf, 0.0, 0.0, 1.0          # WALL_REMOVED, WALL_MESH
     s = rx * geom[w, G_AXIS1] + ry * geom[w, G_AXIS1 + 1] + rz * geom[w, G_AXIS1 + 2]
     t = rx * geom[w, G_AXIS2] + ry * geom[w, G_AXIS2 + 1] + rz * geom[w, G_AXIS2 + 2]
     s = min(max(s, 0.0), geom[w, G_LENGTH1])
@@ -412,6 +491,8 @@ def describe_wall(wall, index: int) -> str:
         n = np.asarray(wall.normal, float)
         return (f"{label}, a one-sided plane through {vector_text(wall.point)} with normal "
                 f"{vector_text(n / np.linalg.norm(n))} (particles belong on the side it points to)")
+    if wall.kind == "mesh":
+        return f"{label}, the mesh of {wall.file!r}"
     if wall.kind == "cylinder":
         return (f"{label}, a cylinder ({wall.side} side) from {vector_text(wall.end1)} to "
                 f"{vector_text(wall.end2)} with radius {wall.radius:.6g} m")

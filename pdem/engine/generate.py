@@ -64,8 +64,10 @@ import math
 import numpy as np
 
 from pdem.scene import ParticleBlock, Scene, SceneError
+from pdem.scene.meshes import mesh_triangles
 from pdem.core.placement import (EMPTY, insert_checked, insert_unchecked, overlapping, rsa_consume,
                                  rsa_consume_sized)
+from pdem.core.mesh_walls import mesh_distances
 from pdem.core.sizes import sample_radii
 from pdem.core.walls import cylinder_distances, describe_wall, vector_text as _vec_text
 from pdem.engine.packings import load_file_blocks
@@ -183,6 +185,9 @@ def _check_walls(scene: Scene, pos: np.ndarray, rad: np.ndarray, block_of: np.nd
         elif wall.kind == "cylinder":
             dist = cylinder_distances(wall, pos)
             what = "signed distance from the cylinder" if one_sided else "distance from the tube"
+        elif wall.kind == "mesh":
+            dist = mesh_distances(*mesh_triangles(scene.source, wall, f"walls[{w}]"), pos)
+            what = "distance from the mesh"
         else:
             c = np.asarray(wall.corner, dtype=np.float64)
             e1 = np.asarray(wall.edge1, dtype=np.float64)

@@ -46,6 +46,7 @@ from pdem.engine.stepping import advance_up_to
 from pdem.core.integrate import hold_fixed, kick, kick_drift
 from pdem.core.neighbor import (build_adjacency, build_pair_list, count_history_per_particle,
                                 restore_history, store_history)
+from pdem.core.mesh_walls import mesh_wall_forces
 from pdem.core.moving_walls import WallMotion, moving_wall_forces
 from pdem.core.walls import build_wall_list
 from pdem.model import Model
@@ -137,8 +138,12 @@ class Simulation:
         # one rank has no ghosts, so its quiet steps need no Python (pdem.core.steps); moving
         # walls are moved in Python every step, and a periodic box has ghosts (its own images)
         # refreshed in Python every step: both take the step-by-step path
+        # mesh walls have their own wall kernel (pdem.core.mesh_walls), which the fused steps
+        # do not call: a scene with a mesh wall takes the step-by-step path too
         self._fused = (fused_steps and self.comm.size == 1 and not self._cross_every_step
-                       and self.wall_motion is None and not self._periodic)
+                       and self.wall_motion is None and not self._periodic
+                       and not model.has_meshes)
+        self._wall_kernel = mesh_wall_forces if model.has_meshes else wall_forces
         self._no_batch_until = -1
         self.particle_steps = 0   # owned particles summed over this rank's steps (after each)
 
@@ -366,7 +371,7 @@ class Simulation:
                 self.contact.normal_id, self.contact.tangential_id, self.contact.rolling_id,
                 self.dt, self.wall_geometry, self.wall_hist_flat, self.wall_force)
         if self.wall_motion is None:
-            wall_contacts, wratio = wall_forces(*args)
+            wall_contacts, wratio = self._wall_kernel(*args)
         else:   # the walls' work over the step is booked like inserted energy (Monitor)
             wall_contacts, wratio, power = moving_wall_forces(*args, self.wall_motion.table)
             self.removed_energy -= power * self.dt

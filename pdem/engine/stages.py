@@ -123,6 +123,12 @@ def stage_state(ck, scene) -> tuple[dict, list[str]]:
             f"{where}: particles: a stage continues the particles of the checkpoint; its "
             f"scene's [[particles]] blocks ({len(scene.particles)}) would add to them, which "
             "stages do not do: add particles with an [[inlets]] entry, or remove the blocks")
+    meshes = [f"walls[{k}]" for k, w in enumerate(scene.walls) if w.kind == "mesh"]
+    meshes += [f"the checkpoint's walls[{k}]" for k, w in enumerate(old["walls"])
+               if w.get("kind") == "mesh"]
+    if meshes:
+        raise StageError(f"{where}: {meshes[0]}: stages do not carry mesh walls yet (their "
+                         "per-triangle springs are not matched between scenes)")
     ids = np.asarray(st["id"], np.int64)
     pos = np.asarray(st["position"], float)
     rad = np.asarray(st["radius"], float)

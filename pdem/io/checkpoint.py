@@ -120,7 +120,8 @@ class Checkpoint:
 LATER_KEYS = {
     "domain": {"periodic": [False, False, False]},
     "walls": {"end1": [0.0, 0.0, 0.0], "end2": [0.0, 0.0, 0.0], "radius": 0.0, "side": "inner",
-              "motion": None, "rotation": None, "remove_at": None},
+              "motion": None, "rotation": None, "remove_at": None, "file": "", "scale": 1.0,
+              "rotate": [0.0, 0.0, 0.0], "translate": [0.0, 0.0, 0.0]},
     "particles": {"radius_distribution": None, "fixed": False},
     "inlets": {"radius_distribution": None},
 }

@@ -306,7 +306,8 @@ def write_walls_vtu(path: Path, walls: list[dict], domain_lo, domain_hi) -> list
     "edge1": (3,), "edge2": (3,), ...}`` (a quad); other keys such as
     ``name``/``material`` are ignored; ``{"kind": "cylinder", "end1", "end2",
     "radius"}`` gives CYLINDER_SEGMENTS quads (:func:`cylinder_quads`) and
-    ``{"kind": "removed"}`` (a wall gone from the scene) nothing. Coordinates in
+    ``{"kind": "removed"}`` (a wall gone from the scene) nothing; ``{"kind": "mesh",
+    "points": (n_v, 3), "triangles": (n_t, 3)}`` one triangle cell per triangle. Coordinates in
     [m]. Each plane or rectangle gives one cell (triangle, quad or polygon); cell
     data: ``wall_index`` (int32, the wall's position in ``walls``) and ``normal``
     (float64, (3,), unit). A plane that does not cut the box gives no cell (a
@@ -331,11 +332,17 @@ def write_walls_vtu(path: Path, walls: list[dict], domain_lo, domain_hi) -> list
             faces.extend((i, q) for q in quads)
             polys.append(np.vstack(quads))
             continue
+        elif kind == "mesh":
+            pts = np.asarray(w["points"], float).reshape(-1, 3)
+            tri = [pts[t] for t in np.asarray(w["triangles"], np.int64).reshape(-1, 3)]
+            faces.extend((i, t) for t in tri)
+            polys.append(np.vstack(tri) if tri else np.zeros((0, 3)))
+            continue
         elif kind == "removed":
             poly = np.zeros((0, 3))
         else:
             raise ValueError(f"wall {i}: unknown kind {kind!r} (expected 'plane', 'rectangle', "
-                             "'cylinder' or 'removed')")
+                             "'cylinder', 'mesh' or 'removed')")
         polys.append(poly)
         faces.append((i, poly))
 

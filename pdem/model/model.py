@@ -22,6 +22,7 @@ from pdem.core.timestep import TimeStepReport, choose_time_step, compute_limits
 from pdem.core.walls import SIDE_BOTH, WALL_CYLINDER, WALL_RECTANGLE, WallSet
 from pdem.model.contact import ContactModel
 from pdem.scene import Scene, SceneError
+from pdem.scene.meshes import scene_meshes
 
 AXES = {"x": 0, "y": 1, "z": 2}
 
@@ -96,7 +97,8 @@ class Model:
         up, long_ = pile_axes(scene.simulation.gravity, scene.domain.lo, scene.domain.hi)
         return cls(scene=scene, contact=contact, params=contact.kernel_params(), mat_index=index,
                    densities=np.array([m.density for m in scene.materials]),
-                   walls=WallSet.from_scene(scene, index), gravity=gravity, domain_lo=lo,
+                   walls=WallSet.from_scene(scene, index, scene_meshes(scene)),
+                   gravity=gravity, domain_lo=lo,
                    domain_hi=hi,
                    axis=decomposition_axis(scene.decomposition.axis, gravity, lo, hi),
                    up_axis=up, long_axis=long_, periodic=tuple(scene.domain.periodic))
@@ -129,6 +131,11 @@ class Model:
     def with_history(self) -> bool:
         """Whether contacts carry a history (springs)."""
         return self.contact.history_width > 0
+
+    @property
+    def has_meshes(self) -> bool:
+        """Whether some wall is a mesh (pdem.core.mesh_walls)."""
+        return self.walls.has_meshes
 
     @property
     def has_rectangles(self) -> bool:

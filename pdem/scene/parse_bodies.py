@@ -11,6 +11,7 @@ from typing import Tuple
 from pdem.scene.reader import _SEED, _Reader, _count, _fmt, _interval
 from pdem.scene.parse_files import parse_file_block
 from pdem.scene.parse_sizes import describe_radius, parse_radius
+from pdem.scene.meshes import MAX_MESH_TRIANGLES, MESH_KEYS, mesh_triangles, parse_mesh
 from pdem.scene.parse_walls import CYLINDER_KEYS, MOTION_KEYS, parse_cylinder, parse_motion
 from pdem.scene.types import (ARRANGEMENTS, MAX_COUNT, MAX_SPEED, MAX_SPIN,
                               MAX_TIME, OVERLAP_POLICIES, WALL_KINDS, Domain, Inlet,
@@ -69,12 +70,18 @@ def _parse_walls(r: _Reader, doc: dict, names: Tuple[str, ...],
     for i, t in enumerate(entries):
         path = f"walls[{i}]"
         kind = r.choice(t, "kind", f"{path}.kind", WALL_KINDS)
-        keys = {"plane": _PLANE_KEYS, "rectangle": _RECTANGLE_KEYS, "cylinder": CYLINDER_KEYS}
-        r.check_keys(t, path, keys[kind] + MOTION_KEYS,
+        keys = {"plane": _PLANE_KEYS, "rectangle": _RECTANGLE_KEYS, "cylinder": CYLINDER_KEYS,
+                "mesh": MESH_KEYS}
+        # mesh walls do not move yet (pdem.core.mesh_walls)
+        r.check_keys(t, path, keys[kind] + (MOTION_KEYS if kind != "mesh" else ()),
                      what=f'a [[walls]] table of kind = "{kind}"')
         material = _material_ref(r, t, f"{path}.material", names)
         name = _wall_name(r, t, i, named)
-        if kind == "cylinder":
+        if kind == "mesh":
+            if any(domain.periodic):
+                raise r.fail(path, "mesh walls cannot be used in a periodic domain yet")
+            out.append(parse_mesh(r, t, path, material, name))
+        elif kind == "cylinder":
             out.append(parse_cylinder(r, t, path, material, name))
         elif kind == "plane":
             point = r.vec3(t, "point", f"{path}.point")
@@ -106,7 +113,25 @@ def _parse_walls(r: _Reader, doc: dict, names: Tuple[str, ...],
         motion = parse_motion(r, t, path)
         if motion:
             out[-1] = replace(out[-1], **motion)
+    _check_mesh_scene(r, out)
     return tuple(out)
+
+
+def _check_mesh_scene(r: _Reader, walls) -> None:
+    """Mesh walls: at most MAX_MESH_TRIANGLES triangles in all, and no moving wall beside them
+    (the force kernel of moving walls, pdem.core.moving_walls, has no mesh contact rules)."""
+    meshes = [i for i, w in enumerate(walls) if w.kind == "mesh"]
+    if not meshes:
+        return
+    moving = [i for i, w in enumerate(walls) if w.moves]
+    if moving:
+        raise r.fail(f"walls[{moving[0]}]", f"a scene with mesh walls (walls[{meshes[0]}]) "
+                     "cannot have moving walls yet (motion, rotation, remove_at)")
+    total = sum(len(mesh_triangles(r.file, walls[i], f"walls[{i}]")[1]) for i in meshes)
+    if total > MAX_MESH_TRIANGLES:
+        raise r.fail("walls", f"the mesh walls have {total} triangles in all, more than the "
+                     f"{MAX_MESH_TRIANGLES} pdem takes (every particle keeps a contact slot "
+                     "per triangle); coarsen the meshes")
 
 
 def _wall_name(r: _Reader, t: dict, i: int, named: dict) -> str:

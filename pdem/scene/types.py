@@ -84,7 +84,7 @@ class WallRotation:
 
 @dataclass(frozen=True)
 class Wall:
-    kind: str                    # "plane" | "rectangle" | "cylinder"
+    kind: str                    # "plane" | "rectangle" | "cylinder" | "mesh"
     material: str
     point: Vec3 = (0.0, 0.0, 0.0)    # plane: a point on it
     normal: Vec3 = (0.0, 0.0, 1.0)   # plane: unit normal pointing to the particle side
@@ -99,6 +99,10 @@ class Wall:
     motion: Optional[WallTranslation] = None
     rotation: Optional[WallRotation] = None
     remove_at: Optional[float] = None    # [s]: the wall is gone from this time on (a gate)
+    file: str = ""                   # mesh: the mesh file as written (relative: to the scene file)
+    scale: float = 1.0               # mesh: factor applied to the file's coordinates
+    rotate: Vec3 = (0.0, 0.0, 0.0)   # mesh: angles [deg] about x, then y, then z (after scale)
+    translate: Vec3 = (0.0, 0.0, 0.0)    # mesh: shift [m] applied last
 
     @property
     def moves(self) -> bool:
@@ -241,7 +245,7 @@ NORMAL_MODELS = ("hertz", "linear", "walton_braun")
 DAMPING_MODELS = ("restitution", "paper", "none")
 TANGENTIAL_MODELS = ("mindlin", "none")
 ROLLING_MODELS = ("none", "constant_torque", "epsd")
-WALL_KINDS = ("plane", "rectangle", "cylinder")
+WALL_KINDS = ("plane", "rectangle", "cylinder", "mesh")
 CYLINDER_SIDES = ("inner", "outer", "both")
 ARRANGEMENTS = ("random", "lattice")
 RADIUS_DISTRIBUTIONS = ("lognormal", "normal", "uniform", "discrete")
