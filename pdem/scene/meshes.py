@@ -72,7 +72,11 @@ def mesh_triangles(scene_source: str, wall: Wall, path: str = "walls[?]"):
     triangles use, in the file's order. A bad mesh raises SceneError naming ``path``, the file
     and the element."""
     where = resolve_packing_path(scene_source, wall.file)
-    points, tris = _read(str(where))
+    try:
+        stat = where.stat()
+    except OSError as err:
+        raise SceneError(f"{scene_source}: {path}.file = \"{wall.file}\": {where}: {err}") from None
+    points, tris = _read(str(where), stat.st_mtime_ns, stat.st_size)
     label = f'{scene_source}: {path}.file = "{wall.file}" ({where})'
     if len(tris) == 0:
         raise SceneError(f"{label}: the mesh has no triangle (or quad) cells; a mesh wall "
@@ -117,9 +121,10 @@ def mesh_triangles(scene_source: str, wall: Wall, path: str = "walls[?]"):
 
 
 @lru_cache(maxsize=8)
-def _read(where: str):
+def _read(where: str, mtime_ns: int, size: int):
     """(points (n, 3), triangles (k, 3) int64) of the file: its triangle cells, then its quads
-    split in two; meshio's own error becomes a SceneError."""
+    split in two; meshio's own error becomes a SceneError. Cached by path, modification time
+    and size: a scene's mesh is read at parsing, by the model and by the start-up checks."""
     import meshio
     try:
         mesh = meshio.read(where)
