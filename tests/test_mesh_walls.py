@@ -28,6 +28,7 @@ import pytest
 from pdem.core.triangles import (FEATURE_EDGE_AB, FEATURE_EDGE_BC, FEATURE_EDGE_CA,
                                  FEATURE_FACE, FEATURE_VERTEX_A, FEATURE_VERTEX_B,
                                  FEATURE_VERTEX_C, triangle_closest)
+from pdem.engine.loads import contact_frame
 from pdem.engine.simulation import Simulation
 from pdem.io import write_walls_vtu
 from pdem.scene import SceneError, load_scene
@@ -130,6 +131,7 @@ def test_sphere_rests_on_a_triangulated_floor_with_one_contact(tmp_path, xy):
     assert x[2] == pytest.approx(R - delta, abs=1e-4 * delta)
     assert x[2] == pytest.approx(plane.local["position"][0, 2], abs=1e-9 * delta)
     assert sim.last_wall_contacts == 1
+    assert list(contact_frame(sim)["wall"]) == [0]       # the contact frame: one, the mesh's
     f = sim.wall_force.sum(axis=0)
     assert f[2] == pytest.approx(MASS * G, rel=1e-6)
 
@@ -307,7 +309,7 @@ def test_too_many_triangles_are_refused(tmp_path):
 
 @pytest.mark.mpi
 @pytest.mark.skipif(not MPIEXEC.exists(), reason="no mpiexec next to the interpreter")
-def test_one_and_two_ranks_agree_bit_for_bit(tmp_path):
+def test_one_two_and_four_ranks_agree_bit_for_bit(tmp_path):
     """Twelve spheres drop onto a tilted triangulated floor on both sides of the slab cut."""
     write_mesh(tmp_path / "floor.stl", *grid_mesh(12, 0.08))
     balls = (
@@ -319,15 +321,16 @@ def test_one_and_two_ranks_agree_bit_for_bit(tmp_path):
                                 restitution=0.2))
     script = HERE / "mpi_scripts" / "run_state.py"
     states = []
-    for n in (1, 2):
+    for n in (1, 2, 4):
         out = tmp_path / f"state{n}.npz"
         proc = subprocess.run([str(MPIEXEC), "-n", str(n), sys.executable, str(script),
                                str(scene), "5000", str(out)], capture_output=True, text=True,
                               timeout=240)
         assert proc.returncode == 0, proc.stdout + proc.stderr
         states.append(dict(np.load(out)))
-    one, two = states
+    one = states[0]
     # most spheres on the floor, with springs, at the end
     assert np.count_nonzero(np.any(one["wall_springs"] != 0.0, axis=(1, 2))) >= 8
-    for key in ("id", "position", "v", "omega", "f", "torque", "wall_springs"):
-        assert np.array_equal(one[key], two[key]), key
+    for par in states[1:]:
+        for key in ("id", "position", "v", "omega", "f", "torque", "wall_springs"):
+            assert np.array_equal(one[key], par[key]), (key, int(par["size"]))

@@ -127,6 +127,14 @@ class WallSet:
     def has_meshes(self) -> bool:
         return bool(self.meshes)
 
+    @property
+    def scene_wall(self) -> np.ndarray:
+        """(n_rows,) int64: the scene wall of each row (a triangle's: its mesh's)."""
+        out = np.arange(self.count)
+        for w, (_, t, first) in self.meshes.items():
+            out[first:first + len(t)] = w
+        return out
+
     @classmethod
     def from_scene(cls, scene, material_index: dict[str, int], meshes=None) -> "WallSet":
         """The scene's walls; ``meshes``: {wall index: (vertices, triangles)} of its mesh walls

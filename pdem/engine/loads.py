@@ -110,6 +110,11 @@ def _contact_pieces(sim) -> dict:
     force_p = sim.pair_force[touch]
     kw, wd, normal_w = touching_walls(pos, loc["radius"], n, sim.wall_start, sim.wall_index,
                                       sim.wall_geometry)
+    if sim.walls.has_meshes:
+        # a triangle within the radius whose contact another triangle of its mesh holds
+        # (pdem.core.mesh_walls) gives no force: not a contact
+        held = np.any(sim.wall_force[kw] != 0.0, axis=1)
+        kw, wd, normal_w = kw[held], wd[held], normal_w[held]
     rows = np.repeat(np.arange(n), np.diff(sim.wall_start))[kw]
     force_w = sim.wall_force[kw, :3]
     normal = np.concatenate([normal_p, normal_w])
@@ -120,7 +125,8 @@ def _contact_pieces(sim) -> dict:
     return {
         "id_a": np.concatenate([gid[a], gid[rows]]).astype(np.int64),
         "id_b": np.concatenate([gid[b], np.full(len(rows), -1)]).astype(np.int64),
-        "wall": np.concatenate([np.full(len(a), -1), sim.wall_index[kw]]).astype(np.int32),
+        "wall": np.concatenate([np.full(len(a), -1),
+                                sim.walls.scene_wall[sim.wall_index[kw]]]).astype(np.int32),
         "overlap": np.concatenate([overlap_p, loc["radius"][rows] - wd]),
         "normal": normal, "fn": fn, "ft": ft,
         "ft_norm": np.sqrt(np.einsum("ij,ij->i", ft, ft)),

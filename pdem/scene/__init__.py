@@ -86,7 +86,8 @@ Sections and keys ("required" = no default; every other key may be left out):
     material with itself, unless the scene holds a single particle of it) and each (particle
     material, wall material) pair. Entries for pairs that cannot touch are allowed; a pair listed
     twice is an error.
-``[[walls]]`` (optional): ``kind`` = ``"plane"`` | ``"rectangle"`` | ``"cylinder"``, ``material`` (required),
+``[[walls]]`` (optional): ``kind`` = ``"plane"`` | ``"rectangle"`` | ``"cylinder"`` | ``"mesh"``,
+    ``material`` (required),
     ``name`` (optional: 1-64 characters, a letter, then letters, digits, ``_`` or ``-``; unique
     among the walls): a named wall gets the columns ``wall_<name>_fx``, ``_fy``, ``_fz`` (force
     [N] the particles exert on it) and ``_tx``, ``_ty``, ``_tz`` (torque [N m] about its
@@ -97,7 +98,10 @@ Sections and keys ("required" = no default; every other key may be left out):
     lateral surface of a finite cylinder, pdem.core.walls): ``end1``, ``end2`` (required, the
     centres of the end circles, distinct), ``radius`` (required, [1e-7, 1e6] m), ``side`` =
     ``"inner"`` (default) | ``"outer"`` | ``"both"``.
-    Any wall may move (pdem.core.moving_walls): ``motion = { velocity = [...] (required, m/s),
+    mesh (triangles read with meshio, pdem.scene.meshes): ``file`` (required, relative to the
+    scene file), ``scale`` > 0 (default 1), ``rotate`` = [a_x, a_y, a_z] [deg] (default 0),
+    ``translate`` [m] (default 0); no ``name`` and no motion keys.
+    Any wall but a mesh may move (pdem.core.moving_walls): ``motion = { velocity = [...] (required, m/s),
     start = t0 (default 0), stop = t1 (default never, > start) }``, ``rotation = { omega =
     [...] (required, non-zero, rad/s), point = [...] (required, m), start, stop }``, and
     ``remove_at`` = T > 0 [s] (the wall is gone from T on).
