@@ -228,6 +228,28 @@ def test_elastic_impact_on_a_cube_returns_the_energy(tmp_path, direction):
     assert np.allclose(v / np.linalg.norm(v), out, atol=1e-6)     # straight back
 
 
+def test_restart_continues_bit_for_bit(tmp_path):
+    """The per-triangle springs travel with the checkpoint state (a sphere rolling down the
+    triangulated incline, continued from the state of step 1500)."""
+    a, _, _ = _incline(tmp_path, 20.0, 0.5, True, 1500)
+    state = {**a.restart_metadata(), **a.global_state()}
+    assert np.any(state["wall_springs"] != 0.0)
+    b = Simulation(a.scene, restart=state)
+    for sim in (a, b):
+        for _ in range(1500):
+            sim.advance()
+    sa, sb = a.global_state(), b.global_state()
+    for key in sa:
+        assert np.array_equal(np.asarray(sa[key]), np.asarray(sb[key])), key
+
+
+def test_particle_overlapping_a_mesh_is_refused(tmp_path):
+    write_mesh(tmp_path / "floor.stl", *grid_mesh(4, 0.04))
+    with pytest.raises(SceneError) as err:
+        simulation(tmp_path, mesh_wall("floor.stl"), sphere_block(R, (0.001, 0.002, 0.5 * R)))
+    assert "overlaps walls[0], a mesh: distance from the mesh 0.0025 m < radius" in str(err.value)
+
+
 # ------------------------------------------------------------------ output, bad meshes
 
 def test_mesh_wall_goes_into_walls_vtu(tmp_path):

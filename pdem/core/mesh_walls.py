@@ -39,9 +39,10 @@ from pdem.core.contact import (BLOCK, NORMAL_HERTZ, NORMAL_WALTON_BRAUN, ROLLING
                                fill_coefficient_rows, fill_unload_row)
 from pdem.core.forces import _evaluate_wall_block, stage_wall_contact
 from pdem.core.triangles import (FEATURE_EDGE_AB, FEATURE_EDGE_BC, FEATURE_EDGE_CA,
-                                 FEATURE_FACE, FEATURE_VERTEX_A, triangle_closest)
-from pdem.core.walls import (G_AXIS1, G_AXIS2, G_KIND, G_MATERIAL, G_NORMAL, G_POINT, G_VERTEX,
-                             WALL_TRIANGLE, triangle_geometry, wall_separation)
+                                 FEATURE_FACE, FEATURE_VERTEX_A, triangle_closest,
+                                 triangle_frames)
+from pdem.core.walls import (G_AXIS1, G_AXIS2, G_COLUMNS, G_KIND, G_MATERIAL, G_NORMAL, G_POINT,
+                             G_VERTEX, WALL_TRIANGLE, wall_separation)
 
 
 @njit(cache=True, inline="always")
@@ -233,3 +234,16 @@ def mesh_distances(vertices, triangles, pos: np.ndarray) -> np.ndarray:
     (n_t, 3) of ``vertices`` (n_v, 3) [m] (for the start-up checks)."""
     return _mesh_distances(np.ascontiguousarray(pos, dtype=np.float64).reshape(-1, 3),
                            triangle_geometry(vertices, triangles))
+
+
+def triangle_geometry(vertices, triangles) -> np.ndarray:
+    """Packed geometry rows (n_t, G_COLUMNS) of one mesh's triangles (vertex numbers from 0)."""
+    g = np.zeros((len(triangles), G_COLUMNS))
+    g[:, G_KIND] = WALL_TRIANGLE
+    a, ab, ac, n = triangle_frames(vertices, triangles)
+    g[:, G_POINT:G_POINT + 3] = a
+    g[:, G_AXIS1:G_AXIS1 + 3] = ab
+    g[:, G_AXIS2:G_AXIS2 + 3] = ac
+    g[:, G_NORMAL:G_NORMAL + 3] = n
+    g[:, G_VERTEX:G_VERTEX + 3] = triangles
+    return g

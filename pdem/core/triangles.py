@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit
 
 FEATURE_FACE = 0
@@ -89,3 +90,13 @@ def triangle_closest(apx, apy, apz, abx, aby, abz, acx, acy, acz, nx, ny, nz):
     if s < 0.0:
         return -s, -nx, -ny, -nz, FEATURE_FACE
     return s, nx, ny, nz, FEATURE_FACE
+
+
+def triangle_frames(vertices, triangles):
+    """(A, B - A, C - A, unit normal), each (n_t, 3), of the triangles (n_t, 3) of vertex rows
+    of ``vertices`` (n_v, 3) [m]: the triangle rows of the geometry (WallSet docstring)."""
+    a = vertices[triangles[:, 0]]
+    ab = vertices[triangles[:, 1]] - a
+    ac = vertices[triangles[:, 2]] - a
+    cross = np.cross(ab, ac)
+    return a, ab, ac, cross / np.linalg.norm(cross, axis=1)[:, None]

@@ -46,7 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from pdem.core.triangles import triangle_closest
+from pdem.core.triangles import triangle_closest, triangle_frames
 
 WALL_PLANE = 0
 WALL_RECTANGLE = 1
@@ -236,29 +236,6 @@ G_RADIUS = 16      # cylinder radius [m]
 G_SIDE = 17        # cylinder side (SIDE_*)
 G_VERTEX = 18      # 3 columns: a triangle's global vertex numbers (-1 otherwise)
 G_COLUMNS = 21
-
-
-def triangle_frames(vertices, triangles):
-    """(A, B - A, C - A, unit normal), each (n_t, 3), of the triangles (n_t, 3) of vertex rows
-    of ``vertices`` (n_v, 3) [m]: the triangle rows of the geometry (WallSet docstring)."""
-    a = vertices[triangles[:, 0]]
-    ab = vertices[triangles[:, 1]] - a
-    ac = vertices[triangles[:, 2]] - a
-    cross = np.cross(ab, ac)
-    return a, ab, ac, cross / np.linalg.norm(cross, axis=1)[:, None]
-
-
-def triangle_geometry(vertices, triangles) -> np.ndarray:
-    """Packed geometry rows (n_t, G_COLUMNS) of one mesh's triangles (vertex numbers from 0)."""
-    g = np.zeros((len(triangles), G_COLUMNS))
-    g[:, G_KIND] = WALL_TRIANGLE
-    a, ab, ac, n = triangle_frames(vertices, triangles)
-    g[:, G_POINT:G_POINT + 3] = a
-    g[:, G_AXIS1:G_AXIS1 + 3] = ab
-    g[:, G_AXIS2:G_AXIS2 + 3] = ac
-    g[:, G_NORMAL:G_NORMAL + 3] = n
-    g[:, G_VERTEX:G_VERTEX + 3] = triangles
-    return g
 
 
 def cylinder_frame(end1, end2):

@@ -138,8 +138,7 @@ class Simulation:
         # one rank has no ghosts, so its quiet steps need no Python (pdem.core.steps); moving
         # walls are moved in Python every step, and a periodic box has ghosts (its own images)
         # refreshed in Python every step: both take the step-by-step path
-        # mesh walls have their own wall kernel (pdem.core.mesh_walls), which the fused steps
-        # do not call: a scene with a mesh wall takes the step-by-step path too
+        # a mesh wall's kernel (pdem.core.mesh_walls) is not in the fused steps: step by step
         self._fused = (fused_steps and self.comm.size == 1 and not self._cross_every_step
                        and self.wall_motion is None and not self._periodic
                        and not model.has_meshes)
