@@ -38,9 +38,8 @@ from pdem.core.contact import (BLOCK, NORMAL_HERTZ, NORMAL_WALTON_BRAUN, ROLLING
                                TANGENTIAL_NONE, WB_E, WB_K2, WB_ROWS, all_equal,
                                fill_coefficient_rows, fill_unload_row)
 from pdem.core.forces import _evaluate_wall_block, stage_wall_contact
-from pdem.core.triangles import (FEATURE_EDGE_AB, FEATURE_EDGE_BC, FEATURE_EDGE_CA,
-                                 FEATURE_FACE, FEATURE_VERTEX_A, triangle_closest,
-                                 triangle_frames)
+from pdem.core.triangles import (FEATURE_EDGE_AB, FEATURE_EDGE_BC, FEATURE_FACE,
+                                 FEATURE_VERTEX_A, triangle_closest, triangle_frames)
 from pdem.core.walls import (G_AXIS1, G_AXIS2, G_COLUMNS, G_KIND, G_MATERIAL, G_NORMAL, G_POINT,
                              G_VERTEX, WALL_TRIANGLE, wall_separation)
 
