@@ -264,3 +264,21 @@ def test_one_two_and_four_ranks_are_bit_identical_on_grids_cutting_periodic_axes
         for key in ("id", "position", "v", "omega", "f", "torque", "pair_ids", "pair_springs",
                     "wall_springs"):
             assert np.array_equal(serial[key], par[key]), f"{key} differs on grid {grid}"
+
+
+def test_a_contact_frame_across_a_periodic_side_has_the_true_overlap_and_line():
+    """Two spheres touching across x = 0 / x = L: the frame gives the overlap and normal of the
+    nearest images (the kernel's), and draws the line to the image next to id_a, not across
+    the box."""
+    from pdem.engine.loads import contact_frame
+    gap = 0.0039            # centre distance across the side [m]; radii 0.002 each
+    pair = ('[[particles]]\nmaterial = "a"\nradius = 0.002\noverlaps = "allow"\n'
+            f'positions = [[0.03995, 0.02, 0.02], [{0.03995 + gap - 0.04!r}, 0.02, 0.02]]\n')
+    sim = sim_of(scene_text(pair).replace("[output]\n", "[output]\ncontacts = true\n"))
+    frame = contact_frame(sim)
+    assert len(frame["id_a"]) == 1
+    assert frame["overlap"][0] == pytest.approx(0.004 - gap, rel=1e-9)
+    assert np.allclose(np.abs(frame["normal"][0]), [1.0, 0.0, 0.0])
+    line = frame["end_b"][0] - frame["end_a"][0]
+    assert np.linalg.norm(line) == pytest.approx(gap, rel=1e-9)
+    assert frame["fn"][0] > 0.0

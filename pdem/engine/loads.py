@@ -104,6 +104,9 @@ def _contact_pieces(sim) -> dict:
     a = sim.pair_lo[touch].astype(np.int64)
     b = sim.pair_hi[touch].astype(np.int64)
     d = pos[a] - pos[b]
+    if len(sim.pair_shift):
+        # across a periodic side: the offset to the partner's nearest image (the kernel's)
+        d = d + sim.pair_shift[touch]
     dist = np.sqrt(np.einsum("ij,ij->i", d, d))
     normal_p = d / dist[:, None]
     overlap_p = loc["radius"][a] + loc["radius"][b] - dist
@@ -131,7 +134,9 @@ def _contact_pieces(sim) -> dict:
         "normal": normal, "fn": fn, "ft": ft,
         "ft_norm": np.sqrt(np.einsum("ij,ij->i", ft, ft)),
         "end_a": np.concatenate([pos[a], pos[rows]]),
-        "end_b": np.concatenate([pos[b], ends_w]),
+        # the partner's image next to id_a, so that a chain across a periodic side is drawn
+        # across it (pos[b] itself when nothing wraps)
+        "end_b": np.concatenate([pos[a] - d, ends_w]),
     }
 
 
@@ -144,8 +149,9 @@ def contact_frame(sim) -> dict | None:
     id_a (from id_b's centre, or from the wall); ``fn`` [N] the normal force on id_a (F . n,
     >= 0), ``ft`` (k, 3) [N] its tangential force (F - fn n), ``ft_norm`` [N] |ft|; F is the
     contact force on id_a as the kernel computed it (pair_force, wall_force); ``end_a``,
-    ``end_b`` (k, 3) [m]: the centre of id_a and that of id_b, or the contact point on the
-    wall (centre - d n, d the centre's distance to the wall), the ends of a force-chain line.
+    ``end_b`` (k, 3) [m]: the centre of id_a and that of id_b (across a periodic side, id_b's
+    image next to id_a), or the contact point on the wall (centre - d n, d the centre's
+    distance to the wall), the ends of a force-chain line.
     """
     part = _contact_pieces(sim)
     pieces = sim.comm.gather(part, root=0) if sim.comm.size > 1 else [part]
