@@ -161,6 +161,39 @@ def test_calibrated_toml_differs_only_in_the_varied_keys_and_runs(calibration, t
     assert run.returncode == 0, run.stderr
 
 
+def test_remeasure_measures_the_recorded_members_again_without_running_them(calibration,
+                                                                             tmp_path):
+    """A record whose first member carries a wrong angle (as one made by a measure since fixed)
+    gets the members' angles back from their folders; nothing is run again."""
+    import shutil
+    folder, _ = calibration
+    work = tmp_path / "w"
+    shutil.copytree(folder.parent, work)
+    path = work / "cal" / "calibration.json"
+    good = json.loads(path.read_text())
+    rec = json.loads(path.read_text())
+    rec["evaluations"][0]["members"][0]["measures"]["angle_of_repose"] = 99.0
+    rec["evaluations"][0]["measures"]["angle_of_repose"]["mean"] = 99.0
+    path.write_text(json.dumps(rec))
+    runs_before = sorted(p.stat().st_mtime for p in (work / "cal").rglob("diagnostics.csv"))
+    n = len(good["evaluations"])
+    out = pdem("calibrate", "column-collapse", "--target", "angle_of_repose=20+-3", "--vary",
+               "rolling_friction=0.0:0.3", "--seeds", 2, "--budget", n, "--confirm-seeds", 2,
+               "--resume", "--remeasure", "--out", "cal", cwd=work)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "remeasured evaluation 1" in out.stdout and "99 ->" in out.stdout, out.stdout
+    assert f"remeasured {n} evaluation(s), 1 changed" in out.stdout
+    again = json.loads(path.read_text())
+    assert [e["measures"] for e in again["evaluations"]] == \
+        [e["measures"] for e in good["evaluations"]]
+    assert again["remeasured"][-1]["changed"][0].startswith("evaluation 1 (")
+    assert sorted(p.stat().st_mtime for p in (work / "cal").rglob("diagnostics.csv")) == \
+        runs_before
+    alone = pdem("calibrate", "column-collapse", "--target", "angle_of_repose=20+-3", "--vary",
+                 "rolling_friction=0.0:0.3", "--remeasure", "--out", "cal", cwd=work)
+    assert alone.returncode == 2 and "--remeasure" in alone.stderr and "--resume" in alone.stderr
+
+
 def test_resumption_gives_the_uninterrupted_result(tmp_path):
     common = ["calibrate", "column-collapse", "--target", "angle_of_repose=25+-1",
               "--vary", "rolling_friction=0.0:0.3", "--seeds", 1, "--duration", 0.2,

@@ -111,6 +111,47 @@ def test_pile_against_a_wall_gives_one_flank(angle, kind, seed):
     assert mm.right_angle_deg is None and abs(mm.left_angle_deg - angle) < 1.0
 
 
+def shoulder_pile(angle, kind, seed, height=0.12, length=0.35, apex=0.12, step=0.0):
+    """A peak under a feed away from the wall at x = 0: the gap between wall and apex is
+    filled level (``step`` lower at the wall), one real flank to the right."""
+    rng = np.random.default_rng(seed)
+    t = math.tan(math.radians(angle))
+    P = packing(kind, length, height, rng)
+    return under(P, lambda x: np.where(x < apex, height - step * (apex - x) / apex,
+                                       height - (x - apex) * t))
+
+
+@pytest.mark.parametrize("kind,seed", [("random", 0), ("random", 1), ("random", 2), ("random", 3)])
+def test_a_level_shoulder_beside_the_peak_is_not_a_flank(kind, seed):
+    """The sandpile at friction 0.46 put its peak under the feed, 7 cm from the wall, and the
+    gap filled level: the old measure fitted that 3 mm rise as a 2-degree left flank and
+    averaged it with the 27-degree right one. The shoulder is dropped, with a note. (Random
+    packings: a lattice's level fill is so even that fewer than 3 of its points fall in the
+    band, and the old measure already refused it.)"""
+    P, r = shoulder_pile(27, kind, seed, step=0.5 * R)
+    m = angle_of_repose(P, r, 0, 2)
+    assert m.left is None and m.left_angle_deg is None
+    assert abs(m.right_angle_deg - 27) < 1.25, m.right_angle_deg
+    assert m.mean_angle_deg == m.right_angle_deg
+    assert len(m.notes) == 1 and "left flank" in m.notes[0] and "shoulder" in m.notes[0]
+    # without the rule the shoulder is fitted and pulls the mean far below the pile's angle
+    old = angle_of_repose(P, r, 0, 2, min_flank_height=0.0)
+    assert old.left_angle_deg is not None and abs(old.left_angle_deg) < 5
+    assert old.mean_angle_deg < 20
+
+
+def test_a_left_slope_of_three_diameters_is_still_a_flank():
+    """A rise above min_flank_height (here 3 d to the wall over 12 cm: 8.5 degrees) is a slope."""
+    P, r = shoulder_pile(27, "lattice", 0, step=3 * D)
+    m = angle_of_repose(P, r, 0, 2)
+    assert m.left is not None
+    expected = math.degrees(math.atan(3 * D / 0.12))
+    assert abs(m.left_angle_deg - expected) < 2.0, (m.left_angle_deg, expected)
+    # the rule is a length: asking for more than the rise drops it
+    high = angle_of_repose(P, r, 0, 2, min_flank_height=4 * D)
+    assert high.left is None and "shoulder" in high.notes[0]
+
+
 def test_other_axes_and_a_rounded_crest_and_spread_toe():
     """Long axis y, up axis x; the crest is rounded (parabola over the top 25 %) and a thin
     spread layer (one diameter deep) runs out beyond the toe: the 15-85 % band ignores both."""
@@ -158,6 +199,7 @@ def test_flat_bed_gives_an_angle_near_zero(kind, seed):
     for a in fitted:
         assert abs(a) < 2.0, a
     assert abs(m.mean_angle_deg) < 2.0
+    assert any("flat bed" in n for n in m.notes), m.notes
 
 
 def test_bounds_and_exclude_select_one_compartment():
@@ -206,6 +248,9 @@ def test_bad_arguments():
         angle_of_repose(P, r, 0, 2, column_width=-1.0)
     with pytest.raises(ValueError, match="band"):
         angle_of_repose(P, r, 0, 2, lower=0.9, upper=0.5)
+    for bad in (-1.0, float("nan")):
+        with pytest.raises(ValueError, match="min_flank_height"):
+            angle_of_repose(P, r, 0, 2, min_flank_height=bad)
 
 
 def test_json_round_trip(tmp_path):

@@ -22,6 +22,13 @@ Method
    degrees, so that a flank rising toward the peak has a positive angle (a negative value
    means the "flank" falls toward the peak: noise on a flat bed). Residuals and their RMS are
    reported. The mean angle is the mean of the flanks that could be fitted.
+5. **Shoulders.** A flank whose height range ``H`` is under ``min_flank_height`` (default two
+   mean diameters) while the other flank's is not is a shoulder, not a slope: the free surface
+   is rough by about a radius, so the 15-85 % band of so low a range holds roughness, not the
+   slope. It is reported as ``None`` with a note. This happens where the feed falls away from a
+   wall and the gap between wall and peak fills up level (the sandpile at high friction: a
+   3 mm "flank" of 2 degrees beside a 27-degree one, whose mean of 14.6 degrees was no angle of
+   the pile). When both flanks are that low the bed is flat and both are fitted (near 0).
 
 Assumptions
 -----------
@@ -37,7 +44,8 @@ Assumptions
 Failure modes
 -------------
 * **Flat bed**: there is no real peak; the "flanks" are noise and both angles come out near
-  0 degrees (a few degrees of noise at most), which is the right answer for a bed, not an error.
+  0 degrees (a few degrees of noise at most), which is the right answer for a bed, not an error
+  (a note says the bed is flat: both flanks are under ``min_flank_height``).
 * **One-sided pile** (against a wall or baffle): the peak is at (or within a few columns of)
   the end of the range, so one side has fewer than ``min_flank_columns`` columns; that flank
   is reported as ``None`` with an explanation in ``notes``, and the mean angle is the other
@@ -209,7 +217,8 @@ def angle_of_repose(positions, radii, long_axis: int = 0, up_axis: int = 2, *,
                     bounds: Optional[Sequence[float]] = None,
                     lower: float = 0.15, upper: float = 0.85,
                     min_points: int = 3, min_flank_columns: int = 4,
-                    min_particles: int = 10) -> PileMeasurement:
+                    min_particles: int = 10,
+                    min_flank_height: Optional[float] = None) -> PileMeasurement:
     """Angle of repose of the pile formed by spheres at ``positions`` (n, 3) with ``radii`` (n,).
 
     ``long_axis``/``up_axis``: indices (0, 1, 2) of the horizontal axis along which the pile
@@ -218,7 +227,9 @@ def angle_of_repose(positions, radii, long_axis: int = 0, up_axis: int = 2, *,
     ``exclude``: intervals ``(lo, hi)`` along the long axis whose particles are ignored.
     ``lower``/``upper``: the fitted band of each flank's toe-to-peak height range.
     A flank needs ``min_flank_columns`` columns besides the peak and ``min_points`` points
-    in its band, else it is ``None`` (explained in ``notes``); if neither flank can be fitted,
+    in its band, else it is ``None`` (explained in ``notes``); a flank lower than
+    ``min_flank_height`` [m] (default 2 x the mean diameter) beside one that is not is a
+    shoulder and also ``None``; if neither flank can be fitted,
     or there are fewer than ``min_particles`` particles or ``2 * min_flank_columns`` columns,
     :class:`ValueError` is raised. Method, assumptions and failure modes: module docstring.
     """
@@ -226,7 +237,7 @@ def angle_of_repose(positions, radii, long_axis: int = 0, up_axis: int = 2, *,
         raise ValueError(f"band lower = {lower}, upper = {upper}: need 0 <= lower < upper <= 1")
     min_points = max(int(min_points), 2)
     min_flank_columns = max(int(min_flank_columns), 1)
-    x, _, _ = _select(positions, radii, long_axis, up_axis, bounds, exclude)
+    x, _, rad = _select(positions, radii, long_axis, up_axis, bounds, exclude)
     n = len(x)
     if n < min_particles:
         raise ValueError(f"too few particles to measure an angle of repose: {n} in the measured "
@@ -247,12 +258,14 @@ def angle_of_repose(positions, radii, long_axis: int = 0, up_axis: int = 2, *,
     ipk = int(np.argmax(smooth))
     peak_x, peak_h = float(surface[ipk, 0]), float(smooth[ipk])
     notes: list = []
+    if min_flank_height is None:
+        min_flank_height = 4.0 * float(rad.mean())
+    if not (math.isfinite(min_flank_height) and min_flank_height >= 0.0):
+        raise ValueError(f"min_flank_height = {min_flank_height!r}: must be a length >= 0")
+    sides = {"left": np.arange(0, ipk + 1), "right": np.arange(ipk, m)}
 
     def flank(side: str) -> Optional[FlankFit]:
-        if side == "left":
-            idx = np.arange(0, ipk + 1)
-        else:
-            idx = np.arange(ipk, m)
+        idx = sides[side]
         if len(idx) - 1 < min_flank_columns:
             notes.append(f"{side} flank: the peak (x = {peak_x:.4g} m) is {len(idx) - 1} column(s) "
                          f"from the {side} end of the measured range (need {min_flank_columns}): "
@@ -287,6 +300,21 @@ def angle_of_repose(positions, radii, long_axis: int = 0, up_axis: int = 2, *,
                         n_columns=len(seg))
 
     left, right = flank("left"), flank("right")
+    fits = {"left": left, "right": right}
+    slopes = [k for k, f in fits.items()
+              if f is not None and peak_h - f.toe_height >= min_flank_height]
+    for k, f in fits.items():
+        if f is not None and slopes and k not in slopes:
+            notes.append(f"{k} flank: rises only {peak_h - f.toe_height:.3g} m from its toe to "
+                         f"the peak (x = {peak_x:.4g} m), under min_flank_height = "
+                         f"{min_flank_height:.3g} m, while the other flank rises more: a shoulder "
+                         "(e.g. the level fill between a wall and a peak under the feed), not a "
+                         f"slope; its fit ({f.angle_deg:.3g} deg) is not an angle of the pile")
+            fits[k] = None
+    left, right = fits["left"], fits["right"]
+    if not slopes and (left is not None or right is not None):
+        notes.append(f"flat bed: no flank rises min_flank_height = {min_flank_height:.3g} m above "
+                     "its toe; the angles are fits of the surface's roughness")
     if left is None and right is None:
         raise ValueError("too few surface points to fit either flank of the pile: "
                          + "; ".join(notes))

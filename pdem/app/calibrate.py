@@ -39,6 +39,9 @@ member folders of an unfinished one continue (:func:`pdem.app.sweep_members.run_
 the next proposals are those the uninterrupted calibration makes (every choice of
 :mod:`pdem.analysis.calibration` is a deterministic function of the evaluations so far); the
 settings must be the calibration's (``--budget`` and the confirmation options may change).
+``--remeasure`` (with ``--resume``) first measures the recorded members again from their
+folders with the installed pdem (:func:`remeasure`: after a measure is fixed, without running
+them again); the record keeps when and what changed.
 Outputs: :mod:`pdem.app.calibrate_report` (calibration.json, calibrated.toml, report.md) and
 :mod:`pdem.app.calibrate_figures` (measures.png, convergence.png, posterior.png).
 """
@@ -128,6 +131,10 @@ def add_arguments(parser) -> None:
                         help="fresh seeds of each confirmation (default --seeds; 0: none)")
     parser.add_argument("--resume", action="store_true",
                         help="continue the calibration in --out (calibration.json)")
+    parser.add_argument("--remeasure", action="store_true",
+                        help="with --resume: measure the recorded evaluations' members again "
+                             "from their folders with this pdem (after a fix of a measure; "
+                             "the runs are not repeated), then go on")
     parser.add_argument("--out", type=Path, default=None,
                         help="output folder (default pdem-out/calibrate-<scene>)")
 
@@ -318,15 +325,60 @@ def run_point(source, values: dict, params, folder: Path, offsets, *, reduction,
                         "wall_seconds": m.get("wall_seconds"), "note": m.get("angle_note", ""),
                         "measures": {t.name: measure(m, t.name, folder / f"seed{j}")
                                      for t in targets}})
-    out = {"members": members, "elapsed_seconds": time.perf_counter() - t0, "measures": {}}
+    return {"members": members, "elapsed_seconds": time.perf_counter() - t0,
+            "measures": seed_statistics(members, targets)}
+
+
+def seed_statistics(members: list, targets) -> dict:
+    """Per target the seed mean, sample variance, sd and count of the members' finite values."""
+    stats = {}
     for t in targets:
         xs = [m["measures"][t.name] for m in members if math.isfinite(m["measures"][t.name])]
         n = len(xs)
         mean = float(np.mean(xs)) if n else math.nan
         var = float(np.var(xs, ddof=1)) if n > 1 else math.nan
-        out["measures"][t.name] = {"mean": mean, "variance": var, "sd": math.sqrt(var)
-                                   if n > 1 else math.nan, "n": n}
-    return out
+        stats[t.name] = {"mean": mean, "variance": var, "sd": math.sqrt(var)
+                         if n > 1 else math.nan, "n": n}
+    return stats
+
+
+def remeasure(record: dict, targets, log) -> list:
+    """Measure every recorded member again from its folder with this pdem's analysis (its run
+    is not repeated) and recompute the seed statistics; ``member.json`` and the measure files
+    (pile-*.json, ...) are rewritten. Returns one line per evaluation whose means changed, and
+    appends an entry to ``record["remeasured"]``. MemberError for a folder that is gone."""
+    from pdem import __version__
+    from pdem.app.sweep_members import _json_safe, member_numbers
+    from pdem.scene import load_scene
+    changed = []
+    for ev in record["evaluations"]:
+        before = {t.name: ev["measures"][t.name]["mean"] for t in targets}
+        for m in ev["members"]:
+            folder = Path(m["folder"])
+            if not (folder / "scene.toml").is_file():
+                raise MemberError(f"--remeasure: {folder} (evaluation {ev['index'] + 1}) holds "
+                                  "no scene.toml: its run cannot be measured again")
+            numbers = member_numbers(folder, load_scene(folder / "scene.toml"),
+                                     REST_KINETIC_ENERGY)
+            numbers.update(stable=m["stable"], reason=m["reason"])
+            (folder / "member.json").write_text(json.dumps(_json_safe(numbers), indent=2),
+                                                encoding="utf-8")
+            m["note"] = numbers.get("angle_note", "")
+            m["measures"] = {t.name: measure(numbers, t.name, folder) for t in targets}
+        ev["measures"] = seed_statistics(ev["members"], targets)
+        diff = [f"{k} {before[k]:.4g} -> {ev['measures'][k]['mean']:.4g}" for k in before
+                if not (before[k] == ev["measures"][k]["mean"]
+                        or (math.isnan(before[k]) and math.isnan(ev["measures"][k]["mean"])))]
+        if diff:
+            line = (f"evaluation {ev['index'] + 1} ("
+                    + ", ".join(f"{k} = {v:.4g}" for k, v in ev["parameters"].items())
+                    + "): " + ", ".join(diff))
+            changed.append(line)
+            log("calibrate: remeasured " + line)
+    record.setdefault("remeasured", []).append(
+        {"time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "pdem_version": __version__,
+         "changed": changed})
+    return changed
 
 
 def emulate(evaluations, targets, params) -> tuple:
@@ -473,13 +525,24 @@ def main(args, out, comm_factory) -> int:
         _check_step(scene, r, scaled_step(scene, r), "--confirm-reduction")
     out_dir = args.out if args.out is not None else \
         Path("pdem-out") / f"calibrate-{Path(str(args.scene)).stem}"
+    if args.remeasure and not args.resume:
+        raise UsageError("--remeasure: only with --resume (it measures a recorded calibration's "
+                         "members again)")
     settings = settings_of(args, doc, targets, params, reduction, dt)
     record = load_record(out_dir, settings, resume=args.resume)
     if record is None:
+        if args.remeasure:
+            raise UsageError(f"--remeasure: {out_dir} holds no calibration.json to measure again")
         record = new_record(settings, scene)
     out_dir.mkdir(parents=True, exist_ok=True)
     source = str(args.scene)
     try:
+        if args.remeasure:
+            from pdem.app.calibrate_report import save_record
+            n = len(remeasure(record, targets, out))
+            out(f"calibrate: remeasured {len(record['evaluations'])} evaluation(s), "
+                f"{n} changed")
+            save_record(out_dir, record)
         record = calibrate(args, out, source, scene, doc, targets, params, reduction, dt, record,
                            out_dir)
         best = {p.name: _round(float(v), 3) for p, v in
