@@ -194,6 +194,26 @@ def test_remeasure_measures_the_recorded_members_again_without_running_them(cali
     assert alone.returncode == 2 and "--remeasure" in alone.stderr and "--resume" in alone.stderr
 
 
+def test_members_run_side_by_side_give_the_same_evaluations(calibration, tmp_path):
+    """--jobs 2 runs an evaluation's two seeds at once: the first three evaluations are those
+    of the calibration that ran them one after the other (the proposals are deterministic and
+    every run is)."""
+    folder, _ = calibration
+    out = pdem("calibrate", "column-collapse", "--target", "angle_of_repose=20+-3", "--vary",
+               "rolling_friction=0.0:0.3", "--seeds", 2, "--budget", 3, "--confirm-seeds", 0,
+               "--jobs", 2, "--out", "cal", cwd=tmp_path)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "calibrate: stopped (budget spent after 3 evaluation(s))" in out.stdout
+
+    def key(rec):
+        return [(e["parameters"], e["why"], e["measures"],
+                 [(m["offset"], m["measures"]) for m in e["members"]])
+                for e in rec["evaluations"][:3]]
+    a = json.loads((folder / "calibration.json").read_text())
+    b = json.loads((tmp_path / "cal" / "calibration.json").read_text())
+    assert key(a) == key(b)
+
+
 def test_resumption_gives_the_uninterrupted_result(tmp_path):
     common = ["calibrate", "column-collapse", "--target", "angle_of_repose=25+-1",
               "--vary", "rolling_friction=0.0:0.3", "--seeds", 1, "--duration", 0.2,
@@ -250,6 +270,8 @@ BASE = ["calibrate", "column-collapse", "--out", "never"]
      "--seeds"),
     (["--target", "angle_of_repose=32+-1", "--vary", "friction=0.1:0.9", "--budget", "0"],
      "--budget"),
+    (["--target", "angle_of_repose=32+-1", "--vary", "friction=0.1:0.9", "--jobs", "0"],
+     "--jobs"),
     (["--target", "angle_of_repose=32+-1", "--vary", "friction=0.1:0.9", "--reduction",
       "0.5"], "--reduction"),
 ])

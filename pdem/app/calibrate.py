@@ -3,7 +3,8 @@ the parameters that reproduce measured targets, with their uncertainty.
 
 Each **evaluation** runs the scene at one parameter vector ``--seeds N`` times, as the sweep's
 members (:mod:`pdem.app.sweep_members`: a ``pdem run`` subprocess each, ``mpiexec -n M`` with
-``--ranks M``, resumable, in ``OUT/evaluations/e<i>/seed<k>``). Evaluation i uses the seed
+``--ranks M``, resumable, in ``OUT/evaluations/e<i>/seed<k>``; ``--jobs J`` of them at a
+time, with the same results as one at a time). Evaluation i uses the seed
 offsets i N, ..., i N + N - 1 (every inlet's and generated block's seed plus the offset), so
 that no two evaluations share a packing and the seed-to-seed scatter is independent noise. The
 targets' seed means and variances go to :mod:`pdem.analysis.calibration` (Gaussian-process
@@ -118,6 +119,9 @@ def add_arguments(parser) -> None:
                         help="at most this many evaluations (default 40)")
     parser.add_argument("--ranks", type=int, default=1,
                         help="MPI ranks per member (mpiexec -n N; default 1 = serial)")
+    parser.add_argument("--jobs", type=int, default=1,
+                        help="members of one evaluation run at the same time (default 1; each "
+                             "takes --ranks cores)")
     parser.add_argument("--duration", type=float, default=None,
                         help="simulated seconds per member (default: the scene's)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="set",
@@ -308,23 +312,31 @@ def _round(x: float, digits: int) -> float:
 
 
 def run_point(source, values: dict, params, folder: Path, offsets, *, reduction, dt, duration,
-              overrides, ranks, targets, log) -> dict:
-    """The members at parameter ``values`` with the seed ``offsets``: per member its numbers of
-    the targets, and per target the seed mean, sd and count."""
+              overrides, ranks, targets, log, jobs: int = 1) -> dict:
+    """The members at parameter ``values`` with the seed ``offsets`` (``jobs`` of them at a
+    time): per member its numbers of the targets, and per target the seed mean, sd and count."""
     sets = list(overrides) + [f"{k}={values[p.name]!r}" for p in params for k in p.keys]
-    members = []
     t0 = time.perf_counter()
-    for j, off in enumerate(offsets):
+
+    def one(j_off):
+        j, off = j_off
         doc = member_doc(source, reduction, dt, off, duration, sets)
         m = run_member(doc, folder / f"seed{j}", ranks=ranks, log=lambda *a: None,
                        rest_threshold=REST_KINETIC_ENERGY)
         seeds = [b.get("seed") for key in ("particles", "inlets") for b in doc.get(key, [])
                  if "seed" in b]
-        members.append({"offset": off, "seeds": seeds, "folder": str(folder / f"seed{j}"),
-                        "stable": bool(m.get("stable", True)), "reason": m.get("reason", ""),
-                        "wall_seconds": m.get("wall_seconds"), "note": m.get("angle_note", ""),
-                        "measures": {t.name: measure(m, t.name, folder / f"seed{j}")
-                                     for t in targets}})
+        return {"offset": off, "seeds": seeds, "folder": str(folder / f"seed{j}"),
+                "stable": bool(m.get("stable", True)), "reason": m.get("reason", ""),
+                "wall_seconds": m.get("wall_seconds"), "note": m.get("angle_note", ""),
+                "measures": {t.name: measure(m, t.name, folder / f"seed{j}") for t in targets}}
+
+    if jobs > 1 and len(offsets) > 1:
+        # each member is a subprocess, so threads only wait on them; map keeps the seed order
+        from concurrent.futures import ThreadPoolExecutor
+        with ThreadPoolExecutor(max_workers=min(jobs, len(offsets))) as pool:
+            members = list(pool.map(one, enumerate(offsets)))
+    else:
+        members = [one(j_off) for j_off in enumerate(offsets)]
     return {"members": members, "elapsed_seconds": time.perf_counter() - t0,
             "measures": seed_statistics(members, targets)}
 
@@ -419,11 +431,13 @@ def calibrate(args, out, source, scene, doc, targets, params, reduction, dt, rec
     while True:
         # the stopping rule is tried once the initial design is complete: before, the
         # emulator has too few points to know its own length scales
-        if len(evals) >= design and cal.reached(gps, targets, post["mode"]):
-            record["stopped"] = "reached"
-            break
-        if len(evals) >= args.budget:
-            record["stopped"] = "budget"
+        stop = ("reached" if len(evals) >= design and cal.reached(gps, targets, post["mode"])
+                else "budget" if len(evals) >= args.budget else None)
+        if stop:
+            record["stopped"] = stop
+            why_stop = "the target is reached" if stop == "reached" else "budget spent"
+            out(f"calibrate: stopped ({why_stop} after {len(evals)} evaluation(s)); posterior "
+                "mode " + state_line(gps, post, targets, params)["text"])
             break
         u_done = np.array([[(e["parameters"][p.name] - p.lo) / (p.hi - p.lo) for p in params]
                            for e in evals]).reshape(-1, d)
@@ -436,7 +450,7 @@ def calibrate(args, out, source, scene, doc, targets, params, reduction, dt, rec
         ev = run_point(source, values, params, out_dir / "evaluations" / f"e{i:03d}",
                        [i * args.seeds + k for k in range(args.seeds)], reduction=reduction,
                        dt=dt, duration=args.duration, overrides=args.set, ranks=args.ranks,
-                       targets=targets, log=out)
+                       targets=targets, log=out, jobs=args.jobs)
         ev.update(index=i, parameters=values, why=why)
         evals.append(ev)
         gps, post, pooled = emulate(evals, targets, params)
@@ -466,7 +480,7 @@ def confirm(args, source, scene, targets, params, best: dict, reduction, dt, out
         res = run_point(source, best, params, out_dir / "confirm" / tag / f"r{red:g}",
                         [CONFIRM_OFFSET + k for k in range(n)], reduction=red, dt=step,
                         duration=args.duration, overrides=args.set, ranks=args.ranks,
-                        targets=targets, log=log)
+                        targets=targets, log=log, jobs=args.jobs)
         res.update(reduction=red, dt=step, calibration=red == reduction)
         runs.append(res)
     return runs
@@ -488,7 +502,8 @@ def main(args, out, comm_factory) -> int:
     if (launcher_size() or 1) > 1:
         raise UsageError("run `pdem calibrate` without mpiexec; --ranks N runs each member on "
                          "N ranks")
-    for flag, v in (("seeds", args.seeds), ("budget", args.budget), ("ranks", args.ranks)):
+    for flag, v in (("seeds", args.seeds), ("budget", args.budget), ("ranks", args.ranks),
+                    ("jobs", args.jobs)):
         if v < 1:
             raise UsageError(f"--{flag} = {v}: must be >= 1")
     if args.confirm_seeds is not None and args.confirm_seeds < 0:
