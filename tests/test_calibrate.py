@@ -328,7 +328,7 @@ def test_each_experiment_scene_offers_its_own_measures_as_targets():
 def test_an_experiment_measure_is_read_from_the_members_json(tmp_path):
     """measure() takes a drum's mean angle, a heap's two angles and a hopper's rate from the
     file the member's run wrote, and is NaN where the run wrote none."""
-    from pdem.app.calibrate import measure
+    from pdem.app.calibrate_members import measure
     (tmp_path / "drum.json").write_text(json.dumps({"mean_angle_deg": 41.5, "std_angle_deg": 3}))
     (tmp_path / "heap.json").write_text(json.dumps({"angle_deg": 18.8, "com_angle_deg": 26.3}))
     assert measure({}, "drum_angle", tmp_path) == 41.5
