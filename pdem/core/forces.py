@@ -109,17 +109,15 @@ def wall_forces(n_owned, wall_start, wall_index, pos, vel, omega, radius, mass, 
     Touching contacts run through the vectorised block law (contact.kernel.given_normal_block).
     Returns (wall_contacts, max_wall_overlap_ratio).
     """
-    tangential = tangential_model != TANGENTIAL_NONE
-    rolling = rolling_model != ROLLING_NONE
-    hertz = normal_model == NORMAL_HERTZ
-    walton = normal_model == NORMAL_WALTON_BRAUN
     n_hist = wall_hist.shape[1]
-    dm_col = 3 if tangential else 0
-    roll_col = dm_col + (1 if walton else 0)
     n_walls = wall_geom.shape[0]
+    tangential = tangential_model != TANGENTIAL_NONE
+    walton = normal_model == NORMAL_WALTON_BRAUN
+    dm_col = 3 if tangential else 0
     b, uniform = wall_block(n_owned, mat, params, wall_geom, walton)
     staged = np.empty(BLOCK, np.int64)
     rows = np.empty(BLOCK, np.int64)
+    at_rest = np.zeros((0, 3))     # no surface velocities: walls at rest
     wall_contacts = 0
     max_ratio = 0.0
     # not `m = 0`: Numba types a counter that starts as a constant Literal[int] at first, and
@@ -130,63 +128,42 @@ def wall_forces(n_owned, wall_start, wall_index, pos, vel, omega, radius, mass, 
         for kw in range(wall_start[i], wall_start[i + 1]):
             w = wall_index[kw]
             d, nx, ny, nz = wall_separation(pos[i, 0], pos[i, 1], pos[i, 2], wall_geom, w)
-            h = i * n_walls + w
             if d >= r:
+                h = i * n_walls + w
                 for c in range(6):
                     wall_force[kw, c] = 0.0
                 for c in range(n_hist):
                     wall_hist[h, c] = 0.0
                 continue
-            overlap = r - d
-            # stage_wall_contact for a wall at rest, written out: this loop is every plain
-            # scene's wall kernel, and calling that kernel here, inlined or as a plain call,
-            # made wall_forces about 1.45 times slower (BENCHMARKS.md, "What the features
-            # merged ... cost")
-            vx = vel[i, 0]
-            vy = vel[i, 1]
-            vz = vel[i, 2]
+            h = i * n_walls + w
+            ox = oy = oz = sx = sy = sz = dm = 0.0
             if tangential:
-                wx = r * omega[i, 0]
-                wy = r * omega[i, 1]
-                wz = r * omega[i, 2]
-                vx -= wy * nz - wz * ny
-                vy -= wz * nx - wx * nz
-                vz -= wx * ny - wy * nx
-                b[WB_SX * BLOCK + m] = wall_hist[h, 0]
-                b[WB_SY * BLOCK + m] = wall_hist[h, 1]
-                b[WB_SZ * BLOCK + m] = wall_hist[h, 2]
+                ox = omega[i, 0]
+                oy = omega[i, 1]
+                oz = omega[i, 2]
+                sx = wall_hist[h, 0]
+                sy = wall_hist[h, 1]
+                sz = wall_hist[h, 2]
             if walton:
-                b[WB_DM * BLOCK + m] = wall_hist[h, dm_col]
-            b[WB_NX * BLOCK + m] = nx
-            b[WB_NY * BLOCK + m] = ny
-            b[WB_NZ * BLOCK + m] = nz
-            b[WB_OV * BLOCK + m] = overlap
-            b[WB_R * BLOCK + m] = r
-            b[WB_M * BLOCK + m] = mass[i]
-            b[WB_VX * BLOCK + m] = vx
-            b[WB_VY * BLOCK + m] = vy
-            b[WB_VZ * BLOCK + m] = vz
-            if not uniform:
-                wm = int(wall_geom[w, G_MATERIAL])
-                for c in range(len(COEFFICIENT_COLUMNS)):
-                    b[(WB_E + c) * BLOCK + m] = params[mat[i], wm, COEFFICIENT_COLUMNS[c]]
-                if walton:
-                    b[WB_K2 * BLOCK + m] = params[mat[i], wm, P_K_UNLOAD]
+                dm = wall_hist[h, dm_col]
+            overlap = r - d
+            stage_wall_contact(b, m, overlap, nx, ny, nz, r, mass[i], vel[i, 0], vel[i, 1],
+                               vel[i, 2], ox, oy, oz, sx, sy, sz, dm, tangential, walton)
             staged[m] = kw
             rows[m] = i
             wall_contacts += 1
             max_ratio = max(max_ratio, overlap / r)
             m += 1
             if m == BLOCK:
-                _evaluate_wall_block(b, m, staged, rows, wall_index, n_walls, omega, radius,
-                                     mass, mat, params, wall_geom, hertz, tangential, walton,
-                                     rolling, rolling_model, dt, wall_hist, dm_col, roll_col,
-                                     wall_force)
+                evaluate_wall_block(b, m, staged, rows, at_rest, wall_index, n_walls, omega,
+                                    radius, mass, mat, params, wall_geom, at_rest, uniform,
+                                    normal_model, tangential_model, rolling_model, dt,
+                                    wall_hist, wall_force)
                 m = np.int64(0)
     if m > 0:
-        _evaluate_wall_block(b, m, staged, rows, wall_index, n_walls, omega, radius, mass, mat,
-                             params, wall_geom, hertz, tangential, walton, rolling,
-                             rolling_model, dt, wall_hist, dm_col, roll_col, wall_force)
+        evaluate_wall_block(b, m, staged, rows, at_rest, wall_index, n_walls, omega, radius,
+                            mass, mat, params, wall_geom, at_rest, uniform, normal_model,
+                            tangential_model, rolling_model, dt, wall_hist, wall_force)
     return wall_contacts, max_ratio
 
 
@@ -206,65 +183,88 @@ def wall_block(n_owned, mat, params, wall_geom, walton):
     return b, uniform
 
 
+# Scalars only: staging that also took the particle arrays (vel, omega, the history), inlined or
+# called, made the wall kernels about 1.2-1.45 times slower per contact (BENCHMARKS.md, "One
+# staging of a wall contact for the three wall kernels"), so each kernel reads them itself.
 @njit(cache=True, inline="always")
-def stage_wall_contact(b, m, i, h, w, overlap, nx, ny, nz, r, ux, uy, uz, vel, omega, mass, mat,
-                       params, wall_geom, wall_hist, tangential, walton, uniform, dm_col):
-    """Put the contact of owned row i with wall w (history row h, ``overlap`` [m], unit normal
-    n from the wall to the centre) into column m of the block b (``wall_block``): the
-    relative velocity of the contact point v_i - u - w_i x (R_i n) [m/s], u = (ux, uy, uz) the
-    wall's surface velocity there (pdem.core.moving_walls; 0.0 for a wall at rest, where
-    v_i - 0.0 is v_i exactly), the springs, the geometry and, unless ``uniform``, the pair's
-    coefficient rows."""
-    vx = vel[i, 0] - ux
-    vy = vel[i, 1] - uy
-    vz = vel[i, 2] - uz
+def stage_wall_contact(b, m, overlap, nx, ny, nz, r, mi, vx, vy, vz, ox, oy, oz, sx, sy, sz, dm,
+                       tangential, walton):
+    """Column m of the block b (``wall_block``): the contact's overlap [m], unit normal n from
+    the wall to the centre, radius R_i [m], mass m_i [kg], the relative velocity of the contact
+    point v - w x (R_i n) [m/s] from v = v_i - u (u the wall's surface velocity there, none
+    for a wall at rest) and the spin w = (ox, oy, oz) [rad/s], the tangential spring
+    (sx, sy, sz) [m] and delta_max ``dm`` [m] (walton_braun) from the history; spin and springs
+    are read only with ``tangential``, delta_max only with ``walton``."""
     if tangential:
-        wx = r * omega[i, 0]
-        wy = r * omega[i, 1]
-        wz = r * omega[i, 2]
+        wx = r * ox
+        wy = r * oy
+        wz = r * oz
         vx -= wy * nz - wz * ny
         vy -= wz * nx - wx * nz
         vz -= wx * ny - wy * nx
-        b[WB_SX * BLOCK + m] = wall_hist[h, 0]
-        b[WB_SY * BLOCK + m] = wall_hist[h, 1]
-        b[WB_SZ * BLOCK + m] = wall_hist[h, 2]
+        b[WB_SX * BLOCK + m] = sx
+        b[WB_SY * BLOCK + m] = sy
+        b[WB_SZ * BLOCK + m] = sz
     if walton:
-        b[WB_DM * BLOCK + m] = wall_hist[h, dm_col]
+        b[WB_DM * BLOCK + m] = dm
     b[WB_NX * BLOCK + m] = nx
     b[WB_NY * BLOCK + m] = ny
     b[WB_NZ * BLOCK + m] = nz
     b[WB_OV * BLOCK + m] = overlap
     b[WB_R * BLOCK + m] = r
-    b[WB_M * BLOCK + m] = mass[i]
+    b[WB_M * BLOCK + m] = mi
     b[WB_VX * BLOCK + m] = vx
     b[WB_VY * BLOCK + m] = vy
     b[WB_VZ * BLOCK + m] = vz
-    if not uniform:
-        wm = int(wall_geom[w, G_MATERIAL])
-        for c in range(len(COEFFICIENT_COLUMNS)):
-            b[(WB_E + c) * BLOCK + m] = params[mat[i], wm, COEFFICIENT_COLUMNS[c]]
-        if walton:
-            b[WB_K2 * BLOCK + m] = params[mat[i], wm, P_K_UNLOAD]
 
 
-# not inlined: it has two call sites, and Numba would compile its body (the block law call
+# not inlined: it has several call sites, and Numba would compile its body (the block law call
 # and the inlined rolling torque) once for each; a call per block of BLOCK contacts costs nothing
 @njit(cache=True)
-def _evaluate_wall_block(b, m, staged, rows, wall_index, n_walls, omega, radius, mass, mat,
-                         params, wall_geom, hertz, tangential, walton, rolling, rolling_model,
-                         dt, wall_hist, dm_col, roll_col, wall_force):
-    """Run the block law over the m staged wall contacts and write them back: forces,
-    -R_i n x Ft (+ rolling torque), springs, delta_max (walton_braun)."""
+def evaluate_wall_block(b, m, staged, rows, surface, wall_index, n_walls, omega, radius, mass,
+                        mat, params, wall_geom, wall_motion, uniform, normal_model,
+                        tangential_model, rolling_model, dt, wall_hist, wall_force):
+    """The m contacts staged in b (``stage_wall_contact``; entry ``staged[k]`` of owned row
+    ``rows[k]``): unless ``uniform``, their pair coefficients go into b, the block law runs
+    (pdem.core.contact.given_normal_block), and forces, -R_i n x Ft (+ the rolling torque),
+    springs and delta_max (walton_braun) are written back.
+
+    Walls at rest: ``surface`` has no rows and u = 0. Moving walls (pdem.core.moving_walls):
+    ``surface`` (BLOCK, 3) the surface velocity u [m/s] at each staged contact and
+    ``wall_motion`` (n_walls, M_COLUMNS) the walls' motion table, whose spin (columns 3-5)
+    the rolling torque takes relative to; returns the power sum F . u of the block [W]
+    (0.0 at rest)."""
+    tangential = tangential_model != TANGENTIAL_NONE
+    rolling = rolling_model != ROLLING_NONE
+    hertz = normal_model == NORMAL_HERTZ
+    walton = normal_model == NORMAL_WALTON_BRAUN
+    moving = surface.shape[0] > 0
+    dm_col = 3 if tangential else 0
+    roll_col = dm_col + (1 if walton else 0)
+    if not uniform:
+        for k in range(m):
+            i = rows[k]
+            wm = int(wall_geom[wall_index[staged[k]], G_MATERIAL])
+            for c in range(len(COEFFICIENT_COLUMNS)):
+                b[(WB_E + c) * BLOCK + k] = params[mat[i], wm, COEFFICIENT_COLUMNS[c]]
+            if walton:
+                b[WB_K2 * BLOCK + k] = params[mat[i], wm, P_K_UNLOAD]
     given_normal_block(b, m, hertz, tangential, walton, dt)
+    power = 0.0
     for k in range(m):
         kw = staged[k]
         i = rows[k]
         r = radius[i]
         w = wall_index[kw]
         h = i * n_walls + w
-        wall_force[kw, 0] = b[WB_FX * BLOCK + k]
-        wall_force[kw, 1] = b[WB_FY * BLOCK + k]
-        wall_force[kw, 2] = b[WB_FZ * BLOCK + k]
+        fx = b[WB_FX * BLOCK + k]
+        fy = b[WB_FY * BLOCK + k]
+        fz = b[WB_FZ * BLOCK + k]
+        wall_force[kw, 0] = fx
+        wall_force[kw, 1] = fy
+        wall_force[kw, 2] = fz
+        if moving:
+            power += fx * surface[k, 0] + fy * surface[k, 1] + fz * surface[k, 2]
         tx = 0.0
         ty = 0.0
         tz = 0.0
@@ -279,9 +279,15 @@ def _evaluate_wall_block(b, m, staged, rows, wall_index, n_walls, omega, radius,
             wall_hist[h, dm_col] = b[WB_ODM * BLOCK + k]
         if rolling:
             wm = int(wall_geom[w, G_MATERIAL])
+            ox = omega[i, 0]
+            oy = omega[i, 1]
+            oz = omega[i, 2]
+            if moving:
+                ox -= wall_motion[w, 3]
+                oy -= wall_motion[w, 4]
+                oz -= wall_motion[w, 5]
             mx, my, mz = rolling_torque(b[WB_NX * BLOCK + k], b[WB_NY * BLOCK + k],
-                                        b[WB_NZ * BLOCK + k], omega[i, 0], omega[i, 1],
-                                        omega[i, 2], b[WB_FN * BLOCK + k], r,
+                                        b[WB_NZ * BLOCK + k], ox, oy, oz, b[WB_FN * BLOCK + k], r,
                                         1.4 * mass[i] * r * r, 0.4 * mass[i] * r * r,
                                         b[WB_KN * BLOCK + k], params,
                                         mat[i], wm, rolling_model, dt, wall_hist, h, roll_col)
@@ -291,3 +297,4 @@ def _evaluate_wall_block(b, m, staged, rows, wall_index, n_walls, omega, radius,
         wall_force[kw, 3] = tx
         wall_force[kw, 4] = ty
         wall_force[kw, 5] = tz
+    return power

@@ -34,9 +34,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from pdem.core.contact_params import (BLOCK, NORMAL_HERTZ, NORMAL_WALTON_BRAUN, ROLLING_NONE,
-                                      TANGENTIAL_NONE)
-from pdem.core.forces import _evaluate_wall_block, stage_wall_contact, wall_block
+from pdem.core.contact_params import BLOCK, NORMAL_WALTON_BRAUN, TANGENTIAL_NONE
+from pdem.core.forces import evaluate_wall_block, stage_wall_contact, wall_block
 from pdem.core.triangles import (FEATURE_EDGE_AB, FEATURE_EDGE_BC, FEATURE_FACE,
                                  FEATURE_VERTEX_A, triangle_closest, triangle_frames)
 from pdem.core.walls import (G_AXIS1, G_AXIS2, G_COLUMNS, G_KIND, G_NORMAL, G_POINT, G_VERTEX,
@@ -155,17 +154,15 @@ def mesh_wall_forces(n_owned, wall_start, wall_index, pos, vel, omega, radius, m
     contact, and springs follow a contact from triangle to triangle (``_carry_history``).
     wall_force (entries, 6): force [N] and torque [N m] per listed wall, zero without contact.
     """
-    tangential = tangential_model != TANGENTIAL_NONE
-    rolling = rolling_model != ROLLING_NONE
-    hertz = normal_model == NORMAL_HERTZ
-    walton = normal_model == NORMAL_WALTON_BRAUN
     n_hist = wall_hist.shape[1]
-    dm_col = 3 if tangential else 0
-    roll_col = dm_col + (1 if walton else 0)
     n_walls = wall_geom.shape[0]
+    tangential = tangential_model != TANGENTIAL_NONE
+    walton = normal_model == NORMAL_WALTON_BRAUN
+    dm_col = 3 if tangential else 0
     b, uniform = wall_block(n_owned, mat, params, wall_geom, walton)
     staged = np.empty(BLOCK, np.int64)
     rows = np.empty(BLOCK, np.int64)
+    at_rest = np.zeros((0, 3))     # no surface velocities: mesh walls do not move
     sep = np.empty((n_walls, 4))
     feature = np.empty(n_walls, np.int64)
     valid = np.empty(n_walls, np.bool_)
@@ -184,32 +181,43 @@ def mesh_wall_forces(n_owned, wall_start, wall_index, pos, vel, omega, radius, m
         for kw in range(k0, k1):
             a = kw - k0
             w = wall_index[kw]
-            h = i * n_walls + w
             if not valid[a]:
+                h = i * n_walls + w
                 for c in range(6):
                     wall_force[kw, c] = 0.0
                 for c in range(n_hist):
                     wall_hist[h, c] = 0.0
                 continue
+            h = i * n_walls + w
+            ox = oy = oz = sx = sy = sz = dm = 0.0
+            if tangential:
+                ox = omega[i, 0]
+                oy = omega[i, 1]
+                oz = omega[i, 2]
+                sx = wall_hist[h, 0]
+                sy = wall_hist[h, 1]
+                sz = wall_hist[h, 2]
+            if walton:
+                dm = wall_hist[h, dm_col]
             overlap = r - sep[a, 0]
-            stage_wall_contact(b, m, i, h, w, overlap, sep[a, 1], sep[a, 2], sep[a, 3], r, 0.0,
-                               0.0, 0.0, vel, omega, mass, mat, params, wall_geom, wall_hist,
-                               tangential, walton, uniform, dm_col)
+            stage_wall_contact(b, m, overlap, sep[a, 1], sep[a, 2], sep[a, 3], r, mass[i],
+                               vel[i, 0], vel[i, 1], vel[i, 2], ox, oy, oz, sx, sy, sz, dm,
+                               tangential, walton)
             staged[m] = kw
             rows[m] = i
             wall_contacts += 1
             max_ratio = max(max_ratio, overlap / r)
             m += 1
             if m == BLOCK:
-                _evaluate_wall_block(b, m, staged, rows, wall_index, n_walls, omega, radius,
-                                     mass, mat, params, wall_geom, hertz, tangential, walton,
-                                     rolling, rolling_model, dt, wall_hist, dm_col, roll_col,
-                                     wall_force)
+                evaluate_wall_block(b, m, staged, rows, at_rest, wall_index, n_walls, omega,
+                                    radius, mass, mat, params, wall_geom, at_rest, uniform,
+                                    normal_model, tangential_model, rolling_model, dt,
+                                    wall_hist, wall_force)
                 m = np.int64(0)
     if m > 0:
-        _evaluate_wall_block(b, m, staged, rows, wall_index, n_walls, omega, radius, mass, mat,
-                             params, wall_geom, hertz, tangential, walton, rolling,
-                             rolling_model, dt, wall_hist, dm_col, roll_col, wall_force)
+        evaluate_wall_block(b, m, staged, rows, at_rest, wall_index, n_walls, omega, radius,
+                            mass, mat, params, wall_geom, at_rest, uniform, normal_model,
+                            tangential_model, rolling_model, dt, wall_hist, wall_force)
     return wall_contacts, max_ratio
 
 

@@ -34,14 +34,9 @@ import math
 import numpy as np
 from numba import njit
 
-from pdem.core.contact import given_normal_block
-from pdem.core.contact_params import (BLOCK, NORMAL_HERTZ, NORMAL_WALTON_BRAUN, ROLLING_NONE,
-                                      TANGENTIAL_NONE, WB_FN, WB_FX, WB_FY, WB_FZ, WB_KN, WB_NX,
-                                      WB_NY, WB_NZ, WB_ODM, WB_OSX, WB_OSY, WB_OSZ, WB_TX, WB_TY,
-                                      WB_TZ)
-from pdem.core.forces import stage_wall_contact, wall_block
-from pdem.core.rolling import rolling_torque
-from pdem.core.walls import (G_AXIS1, G_AXIS2, G_KIND, G_MATERIAL, G_NORMAL, G_POINT,
+from pdem.core.contact_params import BLOCK, NORMAL_WALTON_BRAUN, TANGENTIAL_NONE
+from pdem.core.forces import evaluate_wall_block, stage_wall_contact, wall_block
+from pdem.core.walls import (G_AXIS1, G_AXIS2, G_KIND, G_NORMAL, G_POINT,
                              WALL_CYLINDER, WALL_PLANE, WALL_REMOVED, wall_separation)
 
 # columns of the surface-velocity table (n_walls, M_COLUMNS) the force kernel reads
@@ -212,14 +207,11 @@ def moving_wall_forces(n_owned, wall_start, wall_index, pos, vel, omega, radius,
     the same arguments plus ``wall_motion`` (n_walls, M_COLUMNS), the surface velocities of
     ``WallMotion.table``; wall_force (entries, 6) force [N] and torque [N m] as there.
     Returns (wall_contacts, max_wall_overlap_ratio, power [W] the walls put into the rows)."""
-    tangential = tangential_model != TANGENTIAL_NONE
-    rolling = rolling_model != ROLLING_NONE
-    hertz = normal_model == NORMAL_HERTZ
-    walton = normal_model == NORMAL_WALTON_BRAUN
     n_hist = wall_hist.shape[1]
-    dm_col = 3 if tangential else 0
-    roll_col = dm_col + (1 if walton else 0)
     n_walls = wall_geom.shape[0]
+    tangential = tangential_model != TANGENTIAL_NONE
+    walton = normal_model == NORMAL_WALTON_BRAUN
+    dm_col = 3 if tangential else 0
     b, uniform = wall_block(n_owned, mat, params, wall_geom, walton)
     staged = np.empty(BLOCK, np.int64)
     rows = np.empty(BLOCK, np.int64)
@@ -233,8 +225,8 @@ def moving_wall_forces(n_owned, wall_start, wall_index, pos, vel, omega, radius,
         for kw in range(wall_start[i], wall_start[i + 1]):
             w = wall_index[kw]
             d, nx, ny, nz = wall_separation(pos[i, 0], pos[i, 1], pos[i, 2], wall_geom, w)
-            h = i * n_walls + w
             if d >= r:
+                h = i * n_walls + w
                 for c in range(6):
                     wall_force[kw, c] = 0.0
                 for c in range(n_hist):
@@ -247,84 +239,39 @@ def moving_wall_forces(n_owned, wall_start, wall_index, pos, vel, omega, radius,
             Wx = wall_motion[w, 3]
             Wy = wall_motion[w, 4]
             Wz = wall_motion[w, 5]
-            ux = wall_motion[w, 0] + Wy * qz - Wz * qy
-            uy = wall_motion[w, 1] + Wz * qx - Wx * qz
-            uz = wall_motion[w, 2] + Wx * qy - Wy * qx
-            surface[m, 0] = ux
-            surface[m, 1] = uy
-            surface[m, 2] = uz
+            surface[m, 0] = wall_motion[w, 0] + Wy * qz - Wz * qy
+            surface[m, 1] = wall_motion[w, 1] + Wz * qx - Wx * qz
+            surface[m, 2] = wall_motion[w, 2] + Wx * qy - Wy * qx
+            h = i * n_walls + w
+            ox = oy = oz = sx = sy = sz = dm = 0.0
+            if tangential:
+                ox = omega[i, 0]
+                oy = omega[i, 1]
+                oz = omega[i, 2]
+                sx = wall_hist[h, 0]
+                sy = wall_hist[h, 1]
+                sz = wall_hist[h, 2]
+            if walton:
+                dm = wall_hist[h, dm_col]
             overlap = r - d
-            stage_wall_contact(b, m, i, h, w, overlap, nx, ny, nz, r, ux, uy, uz, vel, omega,
-                               mass, mat, params, wall_geom, wall_hist, tangential, walton,
-                               uniform, dm_col)
+            stage_wall_contact(b, m, overlap, nx, ny, nz, r, mass[i], vel[i, 0] - surface[m, 0],
+                               vel[i, 1] - surface[m, 1], vel[i, 2] - surface[m, 2], ox, oy, oz,
+                               sx, sy, sz, dm, tangential, walton)
             staged[m] = kw
             rows[m] = i
             wall_contacts += 1
             max_ratio = max(max_ratio, overlap / r)
             m += 1
             if m == BLOCK:
-                power += _evaluate_moving_block(b, m, staged, rows, surface, wall_index,
-                                                n_walls, omega, radius, mass, mat, params,
-                                                wall_geom, wall_motion, hertz, tangential,
-                                                walton, rolling, rolling_model, dt, wall_hist,
-                                                dm_col, roll_col, wall_force)
+                power += evaluate_wall_block(b, m, staged, rows, surface, wall_index, n_walls,
+                                             omega, radius, mass, mat, params, wall_geom,
+                                             wall_motion, uniform, normal_model,
+                                             tangential_model, rolling_model, dt, wall_hist,
+                                             wall_force)
                 m = np.int64(0)
     if m > 0:
-        power += _evaluate_moving_block(b, m, staged, rows, surface, wall_index, n_walls, omega,
-                                        radius, mass, mat, params, wall_geom, wall_motion,
-                                        hertz, tangential, walton, rolling, rolling_model, dt,
-                                        wall_hist, dm_col, roll_col, wall_force)
+        power += evaluate_wall_block(b, m, staged, rows, surface, wall_index, n_walls,
+                                     omega, radius, mass, mat, params, wall_geom, wall_motion,
+                                     uniform, normal_model, tangential_model, rolling_model, dt,
+                                     wall_hist, wall_force)
     return wall_contacts, max_ratio, power
-
-
-@njit(cache=True)
-def _evaluate_moving_block(b, m, staged, rows, surface, wall_index, n_walls, omega, radius,
-                           mass, mat, params, wall_geom, wall_motion, hertz, tangential,
-                           walton, rolling, rolling_model, dt, wall_hist, dm_col, roll_col,
-                           wall_force):
-    """Run the block law over the m staged contacts and write them back (forces,
-    -R_i n x Ft plus the rolling torque on the spin relative to the wall's, springs); returns
-    the power sum F . u of the block [W]."""
-    given_normal_block(b, m, hertz, tangential, walton, dt)
-    power = 0.0
-    for k in range(m):
-        kw = staged[k]
-        i = rows[k]
-        r = radius[i]
-        w = wall_index[kw]
-        h = i * n_walls + w
-        fx = b[WB_FX * BLOCK + k]
-        fy = b[WB_FY * BLOCK + k]
-        fz = b[WB_FZ * BLOCK + k]
-        wall_force[kw, 0] = fx
-        wall_force[kw, 1] = fy
-        wall_force[kw, 2] = fz
-        power += fx * surface[k, 0] + fy * surface[k, 1] + fz * surface[k, 2]
-        tx = 0.0
-        ty = 0.0
-        tz = 0.0
-        if tangential:
-            wall_hist[h, 0] = b[WB_OSX * BLOCK + k]
-            wall_hist[h, 1] = b[WB_OSY * BLOCK + k]
-            wall_hist[h, 2] = b[WB_OSZ * BLOCK + k]
-            tx = -r * b[WB_TX * BLOCK + k]
-            ty = -r * b[WB_TY * BLOCK + k]
-            tz = -r * b[WB_TZ * BLOCK + k]
-        if walton:
-            wall_hist[h, dm_col] = b[WB_ODM * BLOCK + k]
-        if rolling:
-            wm = int(wall_geom[w, G_MATERIAL])
-            mx, my, mz = rolling_torque(b[WB_NX * BLOCK + k], b[WB_NY * BLOCK + k],
-                                        b[WB_NZ * BLOCK + k], omega[i, 0] - wall_motion[w, 3],
-                                        omega[i, 1] - wall_motion[w, 4],
-                                        omega[i, 2] - wall_motion[w, 5], b[WB_FN * BLOCK + k],
-                                        r, 1.4 * mass[i] * r * r, 0.4 * mass[i] * r * r,
-                                        b[WB_KN * BLOCK + k], params, mat[i], wm, rolling_model,
-                                        dt, wall_hist, h, roll_col)
-            tx += mx
-            ty += my
-            tz += mz
-        wall_force[kw, 3] = tx
-        wall_force[kw, 4] = ty
-        wall_force[kw, 5] = tz
-    return power
