@@ -7,7 +7,9 @@ Independent of pdem.  mpi4py is imported only when an ``MpiComm`` is created
 
 Public names:
 
-* communicators: ``SelfComm``, ``MpiComm``, ``world_comm``, ``launcher_size``
+* communicators: ``SelfComm``, ``MpiComm``, ``world_comm``, ``launcher_size``;
+  ``compiled_kernels`` (the exchanges as numba_mpi kernels, :mod:`decomposition.compiled`, for
+  compiled loops of steps; imported only when asked for)
 * geometry: ``BrickLayout``, ``choose_grid``, ``grid_cost``, ``SlabLayout``, ``uniform_cuts``,
   ``max_ranks``, ``balanced_cuts``, ``imbalance``
 * decomposition: ``BrickDecomposition``, ``SlabDecomposition`` (the same with every rank
@@ -18,7 +20,7 @@ Public names:
 
 from .brick import BrickLayout, choose_grid, grid_cost
 from .bricks import BrickDecomposition
-from .comm import MpiComm, SelfComm
+from .comm import MpiComm, SelfComm, compiled_kernels
 from .launch import launcher_size, world_comm
 from .errors import DecompositionError, LauncherMismatchError, MigrationError
 from .pack import FieldSpec, RowSchema
@@ -28,6 +30,7 @@ from .slabs import SlabDecomposition
 __all__ = [
     "SelfComm",
     "MpiComm",
+    "compiled_kernels",
     "world_comm",
     "launcher_size",
     "BrickLayout",

@@ -300,6 +300,14 @@ class BrickDecomposition:
             for view, dst in unpacks:
                 dst[...] = view
 
+    def ghost_tables(self):
+        """The last ghost plan as flat arrays for a compiled refresh (``GhostPlan.tables``;
+        :func:`decomposition.compiled.refresh_ghost_rows` puts the values ``refresh_ghosts``
+        puts)."""
+        if self._ghost_plan is None:
+            raise RuntimeError("ghost_tables called before build_ghosts (or after rebalance)")
+        return self._ghost_plan.tables()
+
     # -- load balance ---------------------------------------------------------
     def loads(self, coords, weights=None) -> np.ndarray:
         """Per-rank load (owned row count, or sum of ``weights``), identical on all ranks; shape (size,)."""

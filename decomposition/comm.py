@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 
-__all__ = ["SelfComm", "MpiComm"]
+__all__ = ["SelfComm", "MpiComm", "compiled_kernels"]
 
 _OPS = ("sum", "max", "min")
 
@@ -179,6 +179,20 @@ class SelfComm:
                 dst[...] = src
 
         return PersistentExchange(run, lambda: None)
+
+
+def compiled_kernels(comm):
+    """The module of compiled exchanges (:mod:`decomposition.compiled`, numba_mpi) when its
+    kernels can stand for ``comm``'s: an MpiComm of several ranks over MPI_COMM_WORLD itself,
+    with numba_mpi installed; else None (then every exchange goes through ``comm``). Imports
+    nothing for a SelfComm."""
+    if not isinstance(comm, MpiComm) or comm.size < 2:
+        return None
+    try:
+        from . import compiled
+    except ImportError:
+        return None
+    return compiled if compiled.serves(comm.comm) else None
 
 
 def _self_routes(sends: list, recvs: list) -> list:

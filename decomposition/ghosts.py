@@ -34,10 +34,17 @@ import numpy as np
 
 from .pack import HEADER_BYTES, RowSchema
 
-__all__ = ["GhostPlan", "Side", "Stage", "build_stages"]
+__all__ = ["GhostPlan", "Side", "Stage", "build_stages", "SIDE_COLUMNS"]
 
 _TAG_GHOST_BUILD = 40    # + 2 stage + direction (Side.send_offset)
 _TAG_GHOST_REFRESH = 50  # + 2 stage + direction
+
+#: Columns of ``GhostPlan.tables``'s side table, one row per (stage, side), stages in order
+#: and the lower side first: the peer, the tag offsets (Side.send_offset, recv_offset_tag),
+#: where the side's ``own`` and ``fwd`` rows start in the row table and how many, and the
+#: offset and count of the ghost rows received from it.
+SIDE_COLUMNS = ("peer", "send_tag", "recv_tag", "own_start", "own_count", "fwd_start",
+                "fwd_count", "recv_offset", "recv_count")
 
 
 @dataclass
@@ -224,6 +231,25 @@ class GhostPlan:
             bound.append((packs, exchange, unpacks))
         self._bound[fields] = (bound, [(f, arrays[f], out[f]) for f in fields])
         return bound
+
+    def tables(self):
+        """The plan as flat arrays for a compiled refresh (decomposition.compiled): (sides
+        int64 (n_sides, len(SIDE_COLUMNS)), the columns of ``SIDE_COLUMNS``; stage_sides int64
+        (n_stages + 1,), stage k's sides are rows stage_sides[k]:stage_sides[k + 1]; rows
+        int64, the ``own`` and ``fwd`` row indices of every side back to back)."""
+        sides, rows, stage_sides = [], [], [0]
+        start = 0
+        for k, st in enumerate(self.stages):
+            for sd in st.sides:
+                a, b = len(sd.own), len(sd.fwd)
+                sides.append((sd.peer, sd.send_offset(k), sd.recv_offset_tag(k), start, a,
+                              start + a, b, sd.recv_offset, sd.recv_count))
+                rows += [sd.own, sd.fwd]
+                start += a + b
+            stage_sides.append(len(sides))
+        table = np.array(sides, np.int64).reshape(len(sides), len(SIDE_COLUMNS))
+        flat = np.concatenate(rows).astype(np.int64) if rows else np.zeros(0, np.int64)
+        return table, np.array(stage_sides, np.int64), flat
 
     def close(self) -> None:
         """Free the prepared exchanges (the plan is being replaced)."""

@@ -41,6 +41,39 @@ def copy_ghost_rows(n_owned, ghost_src, pos, vel, omega):
                 omega[j, k] = omega[i, k]
 
 
+@njit(cache=True)
+def step_forces(dt, n_owned, pos, vel, force, mass, omega, torque, rotation, radius, mat,
+                params, normal_id, tangential_id, rolling_id, pair_lo, pair_hi, pair_hist,
+                pair_force, pair_torque, pair_roll, pair_touch, pair_scratch, wall_start,
+                wall_index, wall_geom, wall_hist, wall_force, adj_start, adj_pair, adj_mid,
+                gravity, pair_shift, fixed_rows, meshes):
+    """The forces of a step whose ghosts are refreshed: pair forces (pdem.core.contact), wall
+    forces (pdem.core.forces, or pdem.core.mesh_walls when ``meshes``), accumulation into
+    ``force`` and ``torque`` (pdem.core.forces) and the fixed rows held
+    (pdem.core.integrate.hold_fixed), as Simulation._compute_forces calls them (arguments and
+    shapes as there). Returns (contacts, wall contacts, overlap ratio, wall overlap ratio):
+    the overlap ratio is the larger of the pairs' and the walls'."""
+    contacts, pratio = pair_forces(pair_lo, pair_hi, pos, vel, omega, radius, mass, mat,
+                                   params, normal_id, tangential_id, rolling_id, dt,
+                                   pair_hist, pair_force, pair_torque, pair_roll,
+                                   pair_touch, pair_scratch, n_owned, pair_shift)
+    if meshes:
+        wall_contacts, wratio = mesh_wall_forces(n_owned, wall_start, wall_index, pos, vel,
+                                                 omega, radius, mass, mat, params, normal_id,
+                                                 tangential_id, rolling_id, dt, wall_geom,
+                                                 wall_hist, wall_force)
+    else:
+        wall_contacts, wratio = wall_forces(n_owned, wall_start, wall_index, pos, vel,
+                                            omega, radius, mass, mat, params, normal_id,
+                                            tangential_id, rolling_id, dt, wall_geom,
+                                            wall_hist, wall_force)
+    accumulate_forces(n_owned, adj_start, adj_pair, adj_mid, pair_force, pair_torque,
+                      pair_roll, radius, mass, tangential_id, rolling_id, wall_start,
+                      wall_force, gravity, force, torque)
+    hold_fixed(fixed_rows, force, torque, rotation)
+    return contacts, wall_contacts, max(pratio, wratio), wratio
+
+
 # what ended a call of quiet_steps
 STEPS_DONE = 0          # n_max whole steps
 FINISH_IN_PYTHON = 1    # the next step's kick-drift is done; Python finishes that step
@@ -84,25 +117,12 @@ def quiet_steps(n_max, dt, half_skin_sq, max_overlap_ratio, last_ratio, n_owned,
         if not worst <= half_skin_sq or ratio > max_overlap_ratio:
             return steps, FINISH_IN_PYTHON, worst, contacts, wall_contacts, ratio, wratio
         copy_ghost_rows(n_owned, ghost_src, pos, vel, omega)
-        contacts, pratio = pair_forces(pair_lo, pair_hi, pos, vel, omega, radius, mass, mat,
-                                       params, normal_id, tangential_id, rolling_id, dt,
-                                       pair_hist, pair_force, pair_torque, pair_roll,
-                                       pair_touch, pair_scratch, n_owned, pair_shift)
-        if meshes:
-            wall_contacts, wratio = mesh_wall_forces(n_owned, wall_start, wall_index, pos, vel,
-                                                     omega, radius, mass, mat, params, normal_id,
-                                                     tangential_id, rolling_id, dt, wall_geom,
-                                                     wall_hist, wall_force)
-        else:
-            wall_contacts, wratio = wall_forces(n_owned, wall_start, wall_index, pos, vel,
-                                                omega, radius, mass, mat, params, normal_id,
-                                                tangential_id, rolling_id, dt, wall_geom,
-                                                wall_hist, wall_force)
-        accumulate_forces(n_owned, adj_start, adj_pair, adj_mid, pair_force, pair_torque,
-                          pair_roll, radius, mass, tangential_id, rolling_id, wall_start,
-                          wall_force, gravity, force, torque)
-        hold_fixed(fixed_rows, force, torque, rotation)
-        ratio = max(pratio, wratio)
+        contacts, wall_contacts, ratio, wratio = step_forces(
+            dt, n_owned, pos, vel, force, mass, omega, torque, rotation, radius, mat, params,
+            normal_id, tangential_id, rolling_id, pair_lo, pair_hi, pair_hist, pair_force,
+            pair_torque, pair_roll, pair_touch, pair_scratch, wall_start, wall_index,
+            wall_geom, wall_hist, wall_force, adj_start, adj_pair, adj_mid, gravity,
+            pair_shift, fixed_rows, meshes)
         if wratio > 1.0:
             return steps, KICK_IN_PYTHON, worst, contacts, wall_contacts, ratio, wratio
         kick(n_owned, dt, vel, force, mass, omega, torque, inertia, rotation)

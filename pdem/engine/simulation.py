@@ -13,8 +13,8 @@ One step (velocity Verlet, pdem.core.integrate):
 5. second half kick;
 6. on trigger steps: diagnostics (one gather of partials), frames.
 
-On one rank, the steps between two such events that need no Python (no rebuild, insertion or
-failed check) run in one compiled call (``advance_up_to``, pdem.engine.stepping).
+The steps between two such events that need no Python (no rebuild, insertion or failed check)
+run in one compiled call (``advance_up_to``, pdem.engine.stepping), exchanges included.
 
 The stability checks live in pdem.engine.monitor (``sim.monitor``), the state by id (frames,
 checkpoints, restart installation) in pdem.engine.state, the run loop in pdem.engine.driver.
@@ -134,7 +134,7 @@ class Simulation:
         self._rectangles = model.has_rectangles
         self._cross_every_step = self._rectangles and (
             0.5 * self.skin >= 2.0 * r_min * (1.0 - scene.stability.max_overlap_ratio))
-        # on one rank, quiet steps in one compiled call (pdem.engine.stepping says which scenes)
+        # quiet steps in one compiled call (pdem.engine.stepping says which scenes and runs)
         self._fused = fused_steps and fusable(self)
         self._meshes = model.has_meshes
         self._wall_kernel = mesh_wall_forces if self._meshes else wall_forces
@@ -245,7 +245,8 @@ class Simulation:
         # views into the local arrays for ghost refreshes
         self._owned_views = {f: local[f][:n_owned] for f in fields}
         self._ghost_views = {f: local[f][n_owned:] for f in fields}
-        self._ghost_src = None   # the fused steps' ghost refresh, found when first needed
+        # the fused steps' ghost refresh (image sources; tables on several ranks), when needed
+        self._ghost_src = self._ghost_tables = None
         shift = image_shifts(self.decomp.ghost_images, n_owned, self.domain_hi - self.domain_lo)
         search = local["position"] if shift is None else local["position"] + shift
         pair_lo, pair_hi = build_pair_list(search, local["radius"], local["gid"],
@@ -414,21 +415,22 @@ class Simulation:
 
     def advance_up_to(self, n_max: int) -> int:
         """Advance by 1 to ``n_max`` steps, the same steps as as many ``advance()`` calls; returns
-        how many (pdem.engine.stepping: on one rank, quiet steps in one compiled call)."""
+        how many (pdem.engine.stepping: quiet steps in one compiled call)."""
         return advance_up_to(self, n_max)
 
-    def _finish_step(self, worst: float) -> None:
+    def _finish_step(self, worst: float, reduced: bool = False) -> None:
         """The step after its kick-drift (``worst``: its largest squared displacement): checks,
-        rebuild or ghost refresh, forces, second kick."""
+        rebuild or ghost refresh, forces, second kick (``reduced``: flags in ``_flags_out``)."""
         t1 = time.perf_counter()
         self._move_walls((self.step + 1) * self.dt)
         flags = self._flags_out
-        send = self._flags_in
-        send[0] = worst
-        send[1] = self.last_overlap_ratio
-        send[2] = 0.0 if math.isfinite(worst) else 1.0
-        send[3] = 0.0 if self.monitor.pending_tunnel is None else 1.0
-        self.comm.allreduce_into(send, flags, "max")
+        if not reduced:
+            send = self._flags_in
+            send[0] = worst
+            send[1] = self.last_overlap_ratio
+            send[2] = 0.0 if math.isfinite(worst) else 1.0
+            send[3] = 0.0 if self.monitor.pending_tunnel is None else 1.0
+            self.comm.allreduce_into(send, flags, "max")
         self.monitor.check_step(flags, self.step, self.time)
         # insertion is scheduled by time alone, so every rank takes the same decision
         insert_due = self.inserter is not None and self.inserter.due(self.step + 1, self.time + self.dt)
