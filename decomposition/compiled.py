@@ -35,13 +35,17 @@ import numpy as np
 from numba import njit
 from numba_mpi import Operator, RequestType, allreduce, irecv, isend, waitall
 
+from .ghosts import SIDE_COLUMNS
+
 __all__ = ["TAG_REFRESH", "serves", "refresh_ghost_rows", "allreduce_max", "refresh_buffers"]
 
 TAG_REFRESH = 60   # + 2 stage + direction (decomposition.ghosts.Side.send_offset)
 
-# columns of GhostPlan.tables's side table (decomposition.ghosts.SIDE_COLUMNS)
+# columns of GhostPlan.tables's side table
 _PEER, _SEND_TAG, _RECV_TAG, _OWN_START, _OWN_COUNT, _FWD_START, _FWD_COUNT, _RECV_OFFSET, \
-    _RECV_COUNT = range(9)
+    _RECV_COUNT = (SIDE_COLUMNS.index(c) for c in (
+        "peer", "send_tag", "recv_tag", "own_start", "own_count", "fwd_start", "fwd_count",
+        "recv_offset", "recv_count"))
 
 
 def serves(mpi_comm) -> bool:

@@ -11,7 +11,7 @@ ghosts on one rank are its particles' own images, raw copies of owned rows (pdem
 their per-step refresh is a copy of the refreshed fields from those rows (``copy_ghost_rows``),
 at the point of the step where the Python path refreshes them (after the kick-drift, before the
 forces). The kernels and their arguments are those of the Python path, so both give the same
-bits.
+bits. The forces of a step (``step_forces``) serve the parallel loop too (pdem.core.rank_steps).
 """
 from __future__ import annotations
 

@@ -30,9 +30,10 @@ def fusable(sim) -> bool:
 
 def advance_up_to(sim, n_max: int) -> int:
     """Advance by 1 to ``n_max`` steps, the same steps as as many ``advance()`` calls; returns
-    how many. On one rank, steps in which Python has nothing to do (no rebuild, no insertion,
-    no check that fails) run in one compiled call (pdem.core.steps); then the particle count
-    is the same for all of them."""
+    how many. Steps in which Python has nothing to do (no rebuild, no insertion, no check that
+    fails) run in one compiled call (pdem.core.steps on one rank, pdem.core.rank_steps on
+    several, every rank calling with the same n); then the particle count is the same for all
+    of them."""
     ranks = sim.comm.size > 1
     # on several ranks a pending report travels in the compiled call's first reduction, so
     # that all ranks enter it together (one rank stepping in Python would reduce alone)
