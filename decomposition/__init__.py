@@ -8,8 +8,9 @@ Independent of pdem.  mpi4py is imported only when an ``MpiComm`` is created
 Public names:
 
 * communicators: ``SelfComm``, ``MpiComm``, ``world_comm``, ``launcher_size``;
-  ``compiled_kernels`` (the exchanges as numba_mpi kernels, :mod:`decomposition.compiled`, for
-  compiled loops of steps; imported only when asked for)
+  ``compiled_kernels`` (the exchanges as cached Numba kernels calling MPI at run-time
+  addresses, :mod:`decomposition.compiled`, for compiled loops of steps; imported only when
+  asked for)
 * geometry: ``BrickLayout``, ``choose_grid``, ``grid_cost``, ``SlabLayout``, ``uniform_cuts``,
   ``max_ranks``, ``balanced_cuts``, ``imbalance``
 * decomposition: ``BrickDecomposition``, ``SlabDecomposition`` (the same with every rank

@@ -182,10 +182,10 @@ class SelfComm:
 
 
 def compiled_kernels(comm):
-    """The module of compiled exchanges (:mod:`decomposition.compiled`, numba_mpi) when its
-    kernels can stand for ``comm``'s: an MpiComm of several ranks over MPI_COMM_WORLD itself,
-    with numba_mpi installed; else None (then every exchange goes through ``comm``). Imports
-    nothing for a SelfComm."""
+    """The module of compiled exchanges (:mod:`decomposition.compiled`) when its kernels can
+    stand for ``comm``'s: an MpiComm of several ranks over an intracommunicator of an MPI
+    library with C int handles (MPICH); else None (then every exchange goes through ``comm``).
+    Imports nothing for a SelfComm."""
     if not isinstance(comm, MpiComm) or comm.size < 2:
         return None
     try:

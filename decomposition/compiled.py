@@ -1,5 +1,5 @@
-"""The per-step exchanges of a decomposition as compiled kernels (numba_mpi), so that a loop of
-many steps can run in one compiled call on several ranks: the ghost refresh along a
+"""The per-step exchanges of a decomposition as compiled kernels, so that a loop of many steps
+can run in one compiled call on several ranks: the ghost refresh along a
 :class:`~decomposition.ghosts.GhostPlan` (``refresh_ghost_rows``) and an elementwise maximum
 over the ranks (``allreduce_max``).
 
@@ -10,34 +10,43 @@ ghost's raw coordinates plus ``ghost_images`` periods, applied by the caller, as
 Python refresh). Only the message layout differs (float64, row by row: position, velocity,
 angular velocity), which the values do not see.
 
-Which communicator: numba_mpi (1.3.1) passes MPI_COMM_WORLD to every call it makes (its
-``common._MPI_Comm_World_ptr``), whatever the caller's communicator is. ``serves`` therefore
-accepts an :class:`~decomposition.comm.MpiComm` only when its communicator is MPI_COMM_WORLD
-itself (``MPI_IDENT``: a duplicate has another context, whose messages these kernels would not
-see). Tags: ``TAG_REFRESH`` + 2 stage + direction, as the Python refresh's offsets
+How the kernels reach MPI: through the C functions MPI_Isend, MPI_Irecv, MPI_Waitall and
+MPI_Allreduce of the library mpi4py has loaded, called at addresses that the kernels receive at
+run time, with the handles of the communicator, MPI_DOUBLE and MPI_MAX, in one int64 array
+(``call_table``, made in Python at set-up). No address is a constant of the compiled code, so
+the kernels, and the compiled loops that call them, are cached on disk like every other kernel
+(``cache=True``), and any intracommunicator serves: the decomposition's own, whose context keeps
+these messages apart from every other communicator's. The calls are typed for handles that are C
+``int`` (MPI_Comm, MPI_Datatype, MPI_Op, MPI_Request of 4 bytes: MPICH and its derivatives,
+which the ``mpich`` wheel is); ``serves`` refuses other MPI libraries (Open MPI's handles are
+pointers), whose runs then exchange through :class:`~decomposition.comm.MpiComm` in Python.
+Statuses are written to a real MPI_Status array (``MPI._sizeof(MPI.Status)`` bytes each), so no
+MPI_STATUSES_IGNORE constant of the headers is needed.
+
+Tags: ``TAG_REFRESH`` + 2 stage + direction, as the Python refresh's offsets
 (``Side.send_offset``), above every other tag decomposition sends with (migration 21, ghost
 build 40-45, Python refresh 50-55, the generic exchanges 11-15), and no other message is in
 flight while a compiled loop runs (every Python exchange completes before it returns); the
 reduction is a collective, which MPI keeps apart from point-to-point messages.
 
-Not cached (``@njit`` without ``cache=True``): numba_mpi calls libmpi through ctypes function
-pointers, whose addresses differ from process to process, and Numba refuses to cache code that
-holds such pointers. Each process compiles these kernels, and the compiled loops that call them,
-at their first call.
-
-Importing this module imports numba_mpi and so mpi4py (MPI starts): import it only where an
-MpiComm exists (``decomposition.comm.compiled_kernels``).
+This module imports numba, and mpi4py only inside ``serves`` and ``call_table`` (called where an
+MpiComm exists, ``decomposition.comm.compiled_kernels``).
 """
 
 from __future__ import annotations
 
+import ctypes
+import functools
+
 import numpy as np
-from numba import njit
-from numba_mpi import Operator, RequestType, allreduce, irecv, isend, waitall
+from llvmlite import ir
+from numba import njit, types
+from numba.extending import intrinsic
 
 from .ghosts import SIDE_COLUMNS
 
-__all__ = ["TAG_REFRESH", "serves", "refresh_ghost_rows", "allreduce_max", "refresh_buffers"]
+__all__ = ["TAG_REFRESH", "serves", "call_table", "refresh_ghost_rows", "allreduce_max",
+           "refresh_buffers"]
 
 TAG_REFRESH = 60   # + 2 stage + direction (decomposition.ghosts.Side.send_offset)
 
@@ -47,12 +56,131 @@ _PEER, _SEND_TAG, _RECV_TAG, _OWN_START, _OWN_COUNT, _FWD_START, _FWD_COUNT, _RE
         "peer", "send_tag", "recv_tag", "own_start", "own_count", "fwd_start", "fwd_count",
         "recv_offset", "recv_count"))
 
+# entries of call_table's array
+_ISEND, _IRECV, _WAITALL, _ALLREDUCE, _COMM, _DOUBLE, _MAX, _STATUS_INTS = range(8)
+_FUNCTIONS = ("MPI_Isend", "MPI_Irecv", "MPI_Waitall", "MPI_Allreduce")
+
+
+def _int_handles(MPI) -> bool:
+    """Whether the MPI library's handles (communicator, datatype, operation, request) are C
+    ``int``, the type the calls below are compiled for, and MPI_Status a whole number of them."""
+    return (all(MPI._sizeof(t) == ctypes.sizeof(ctypes.c_int)
+                for t in (MPI.Comm, MPI.Datatype, MPI.Op, MPI.Request))
+            and MPI._sizeof(MPI.Status) % ctypes.sizeof(ctypes.c_int) == 0)
+
+
+@functools.cache
+def _function_addresses(MPI) -> list[int] | None:
+    """The addresses of MPI_Isend, MPI_Irecv, MPI_Waitall, MPI_Allreduce in the library mpi4py
+    has loaded (its extension module resolves them through its own dependencies), or None."""
+    try:
+        lib = ctypes.CDLL(MPI.__file__)
+        return [ctypes.cast(getattr(lib, name), ctypes.c_void_p).value for name in _FUNCTIONS]
+    except (OSError, AttributeError):
+        return None
+
 
 def serves(mpi_comm) -> bool:
     """Whether these kernels can stand for the exchanges of ``mpi_comm`` (an mpi4py
-    communicator): numba_mpi uses MPI_COMM_WORLD, so it must be that one (MPI_IDENT)."""
+    intracommunicator): the MPI library has C ``int`` handles and its functions are found."""
     from mpi4py import MPI
-    return MPI.Comm.Compare(mpi_comm, MPI.COMM_WORLD) == MPI.IDENT
+    return (not mpi_comm.Is_inter() and _int_handles(MPI)
+            and _function_addresses(MPI) is not None)
+
+
+def _as_int32(handle: int) -> int:
+    """A C ``int`` handle as mpi4py gives it (``_handleof``, possibly as the unsigned 64-bit
+    sign extension of a negative int) as a signed 32-bit value."""
+    return int(np.uint32(handle & 0xFFFFFFFF).view(np.int32))
+
+
+def call_table(comm) -> np.ndarray:
+    """The int64 array the kernels call MPI through, for ``comm`` (a
+    :class:`~decomposition.comm.MpiComm` whose communicator ``serves``): the addresses of
+    MPI_Isend, MPI_Irecv, MPI_Waitall, MPI_Allreduce, the handles of the communicator,
+    MPI_DOUBLE and MPI_MAX, and the size of an MPI_Status in C ints. Valid in this process, while
+    the communicator is not freed."""
+    from mpi4py import MPI
+    if not serves(comm.comm):
+        raise ValueError("decomposition.compiled serves intracommunicators of an MPI library "
+                         "with C int handles only")
+    handles = [_as_int32(MPI._handleof(h)) for h in (comm.comm, MPI.DOUBLE, MPI.MAX)]
+    status_ints = MPI._sizeof(MPI.Status) // ctypes.sizeof(ctypes.c_int)
+    return np.array(_function_addresses(MPI) + handles + [status_ints], dtype=np.int64)
+
+
+def _c_call(kinds: str):
+    """Code generation of a call to the C function ``int f(...)`` at the address of the first
+    argument: for each letter of ``kinds``, ``i`` takes an integer argument passed as a C int,
+    ``a`` an array and an element index passed as the address of that element (the array
+    itself is an argument of the call, so it is alive during it)."""
+    def codegen(context, builder, sig, args):
+        i32 = ir.IntType(32)
+        byte_ptr = ir.IntType(8).as_pointer()
+        values = []
+        k = 1
+        for kind in kinds:
+            if kind == "a":
+                ary = context.make_array(sig.args[k])(context, builder, args[k])
+                index = context.cast(builder, args[k + 1], sig.args[k + 1], types.intp)
+                values.append(builder.bitcast(builder.gep(ary.data, [index]), byte_ptr))
+                k += 2
+            else:
+                values.append(context.cast(builder, args[k], sig.args[k], types.int32))
+                k += 1
+        fnty = ir.FunctionType(i32, [v.type for v in values])
+        fn = builder.inttoptr(args[0], fnty.as_pointer())
+        return builder.call(fn, values)
+    return codegen
+
+
+def _c_signature(kinds: str, argtys):
+    """The signature ``int32(argtys)`` when ``argtys`` (the address, then the arguments) fit
+    ``kinds`` (see ``_c_call``): C-contiguous arrays where an ``a`` is, integers elsewhere."""
+    expect = ["i"] + [c for kind in kinds for c in (("A", "i") if kind == "a" else ("i",))]
+    if len(argtys) != len(expect):
+        return None
+    for ty, want in zip(argtys, expect):
+        ok = (isinstance(ty, types.Array) and ty.layout == "C" if want == "A"
+              else isinstance(ty, types.Integer))
+        if not ok:
+            return None
+    return types.int32(*argtys)
+
+
+# int MPI_Isend(const void *buf, int count, MPI_Datatype, int dest, int tag, MPI_Comm,
+#               MPI_Request *request); MPI_Irecv the same with the source for dest
+_P2P = "aiiiiia"
+
+
+@intrinsic
+def _mpi_p2p(typingctx, fn, buf, start, count, datatype, peer, tag, comm, reqs, k):
+    """MPI_Isend or MPI_Irecv (at address ``fn``) of ``count`` elements of ``buf`` from
+    ``start``, its request in ``reqs[k]`` (int32)."""
+    sig = _c_signature(_P2P, (fn, buf, start, count, datatype, peer, tag, comm, reqs, k))
+    return sig, _c_call(_P2P)
+
+
+# int MPI_Waitall(int count, MPI_Request requests[], MPI_Status statuses[])
+_WAIT = "iaa"
+
+
+@intrinsic
+def _mpi_waitall(typingctx, fn, count, reqs, zero, statuses, zero_too):
+    """MPI_Waitall (at address ``fn``) on ``reqs[:count]``, their statuses into ``statuses``."""
+    return _c_signature(_WAIT, (fn, count, reqs, zero, statuses, zero_too)), _c_call(_WAIT)
+
+
+# int MPI_Allreduce(const void *sendbuf, void *recvbuf, int count, MPI_Datatype, MPI_Op,
+#                   MPI_Comm)
+_REDUCE = "aaiiii"
+
+
+@intrinsic
+def _mpi_allreduce(typingctx, fn, send, zero, recv, zero_too, count, datatype, op, comm):
+    """MPI_Allreduce (at address ``fn``) of ``count`` elements of ``send`` into ``recv``."""
+    sig = _c_signature(_REDUCE, (fn, send, zero, recv, zero_too, count, datatype, op, comm))
+    return sig, _c_call(_REDUCE)
 
 
 def refresh_buffers(sides: np.ndarray, spin: bool):
@@ -65,7 +193,7 @@ def refresh_buffers(sides: np.ndarray, spin: bool):
     return np.empty(n_send * width), np.empty(n_recv * width)
 
 
-@njit
+@njit(cache=True)
 def _pack_row(buf, at, src, i, pos, vel, omega, spin):
     """Row ``src`` + ``i`` of position, velocity (and angular velocity) into buf[at:]."""
     j = src + i
@@ -77,18 +205,23 @@ def _pack_row(buf, at, src, i, pos, vel, omega, spin):
             buf[at + 6 + k] = omega[j, k]
 
 
-@njit
-def refresh_ghost_rows(sides, stage_sides, rows, send_buf, recv_buf, n_owned, pos, vel, omega):
+@njit(cache=True)
+def refresh_ghost_rows(mpi, sides, stage_sides, rows, send_buf, recv_buf, n_owned, pos, vel,
+                       omega):
     """The ghost refresh of a GhostPlan (``sides``, ``stage_sides``, ``rows``: its ``tables``)
     in place: per stage, for each side, the owned rows ``own`` and the ghost rows ``fwd`` of
     ``pos``, ``vel`` and, when it has rows, ``omega`` (n_local, 3) each, owned rows first, ghost
     g at row n_owned + g) go to the side's peer, and the rows received from it land at its
     ``recv_offset`` among the ghosts; messages of no rows are not sent (both ends know the
-    count). ``send_buf``, ``recv_buf``: ``refresh_buffers``. Returns 0, or the first non-zero
-    MPI error code."""
+    count). ``mpi``: ``call_table`` of the decomposition's communicator; ``send_buf``,
+    ``recv_buf``: ``refresh_buffers``. Returns 0, or the first non-zero MPI error code."""
     spin = omega.shape[0] > 0
     width = 9 if spin else 6
-    reqs = np.empty(2 * sides.shape[0], dtype=RequestType)
+    n_req = 2 * sides.shape[0]
+    reqs = np.empty(max(n_req, 1), dtype=np.int32)
+    statuses = np.empty(max(n_req, 1) * mpi[_STATUS_INTS], dtype=np.int32)
+    comm = mpi[_COMM]
+    double = mpi[_DOUBLE]
     err = 0
     s_row = 0
     r_row = 0
@@ -98,9 +231,9 @@ def refresh_ghost_rows(sides, stage_sides, rows, send_buf, recv_buf, n_owned, po
         for q in range(stage_sides[st], stage_sides[st + 1]):
             m = sides[q, _RECV_COUNT]
             if m > 0:
-                status, req = irecv(recv_buf[r * width:(r + m) * width], sides[q, _PEER],
-                                    TAG_REFRESH + sides[q, _RECV_TAG])
-                reqs[k] = req[0]
+                status = _mpi_p2p(mpi[_IRECV], recv_buf, r * width, m * width, double,
+                                  sides[q, _PEER], TAG_REFRESH + sides[q, _RECV_TAG], comm,
+                                  reqs, k)
                 k += 1
                 if err == 0:
                     err = status
@@ -116,15 +249,15 @@ def refresh_ghost_rows(sides, stage_sides, rows, send_buf, recv_buf, n_owned, po
                 _pack_row(send_buf, (s + a + i) * width, n_owned,
                           rows[sides[q, _FWD_START] + i], pos, vel, omega, spin)
             if a + b > 0:
-                status, req = isend(send_buf[s * width:(s + a + b) * width], sides[q, _PEER],
-                                    TAG_REFRESH + sides[q, _SEND_TAG])
-                reqs[k] = req[0]
+                status = _mpi_p2p(mpi[_ISEND], send_buf, s * width, (a + b) * width, double,
+                                  sides[q, _PEER], TAG_REFRESH + sides[q, _SEND_TAG], comm,
+                                  reqs, k)
                 k += 1
                 if err == 0:
                     err = status
             s += a + b
         if k > 0:
-            status = waitall(reqs[:k])
+            status = _mpi_waitall(mpi[_WAITALL], k, reqs, 0, statuses, 0)
             if err == 0:
                 err = status
         r = r_row
@@ -145,9 +278,11 @@ def refresh_ghost_rows(sides, stage_sides, rows, send_buf, recv_buf, n_owned, po
     return err
 
 
-@njit
-def allreduce_max(send, recv):
-    """recv[:] = the elementwise maximum over the ranks of ``send`` (float64, same shape;
-    MPI_Allreduce with MPI_MAX, the call ``MpiComm.allreduce_into(send, recv, "max")`` makes).
-    Returns the MPI error code (0: success)."""
-    return allreduce(send, recv, Operator.MAX)
+@njit(cache=True)
+def allreduce_max(mpi, send, recv):
+    """recv[:] = the elementwise maximum over the ranks of ``send`` (float64, C-contiguous, the
+    same size; MPI_Allreduce with MPI_MAX, the call ``MpiComm.allreduce_into(send, recv,
+    "max")`` makes) over the communicator of ``mpi`` (``call_table``). Returns the MPI error
+    code (0: success)."""
+    return _mpi_allreduce(mpi[_ALLREDUCE], send, 0, recv, 0, send.size, mpi[_DOUBLE],
+                          mpi[_MAX], mpi[_COMM])

@@ -6,7 +6,10 @@ periodic sides whose neighbour is the rank itself or one peer on both sides); th
 compiled steps on 2 and 4 ranks give the bits of ``advance()`` step by step
 (``fused_steps=False``) through a pour's insertions and rebuilds and contacts across cuts and
 periodic sides, in slabs and bricks; a particle through a wall on one rank stops every rank at the
-step and with the message of the step-by-step path (no rank left waiting).
+step and with the message of the step-by-step path (no rank left waiting). The compiled
+exchanges serve a communicator other than the world's (the ranks in reverse order), and a second
+run of a parallel scene compiles nothing (every kernel, the compiled steps included, comes from
+Numba's disk cache).
 """
 import subprocess
 import sys
@@ -19,6 +22,7 @@ HERE = Path(__file__).parent
 MPIEXEC = Path(sys.executable).parent / "mpiexec"
 FUSED = HERE / "mpi_scripts" / "fused_state.py"
 REFRESH = HERE / "mpi_scripts" / "refresh_check.py"
+CACHE = HERE / "mpi_scripts" / "cache_check.py"
 PERIODIC = HERE / "scenes" / "periodic_box.toml"
 
 pytestmark = [pytest.mark.mpi,
@@ -113,7 +117,8 @@ def test_compiled_ghost_refresh_puts_the_python_refresh_bits(ranks, runs, tmp_pa
     for _, scene, steps, *grids in runs:
         out = _mpiexec(ranks, [REFRESH, scene, steps] + grids)
         lines = [line.split() for line in out.splitlines() if line.startswith("grid ")]
-        assert len(lines) == len(grids), out
+        assert len(lines) == len(grids) + 1, out   # the first grid again on reversed ranks
+        assert [w[-1] for w in lines] == ["world"] * len(grids) + ["reversed"], out
         for words in lines:
             info = dict(zip(words[::2], words[1::2]))
             assert info["same"] == "1", out
@@ -154,3 +159,14 @@ def test_a_tunnel_on_one_rank_stops_every_rank_at_the_same_step(tmp_path):
     fused, stepwise = _fused_runs(2, [("tunnel", scene, 100, "auto")], tmp_path)["tunnel"]
     assert "has gone through walls[0] ('floor')" in str(stepwise["failure"])
     _assert_same(fused, stepwise, "tunnel on 2 ranks")
+
+
+def test_a_second_parallel_run_compiles_nothing_on_a_reversed_communicator():
+    """The first launch may compile (a cold cache); the second must load every kernel of pdem
+    and decomposition from the cache, the compiled steps on both ranks included, and its fused
+    run on the communicator of reversed ranks gives the step-by-step bits of the world's."""
+    args = [CACHE, PERIODIC, 300]
+    _mpiexec(2, args)
+    words = _mpiexec(2, args).split()
+    info = dict(zip(words[0:6:2], words[1:6:2]))
+    assert info == {"compiled": "0", "loaded": "2", "same": "1"}, words

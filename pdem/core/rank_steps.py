@@ -3,8 +3,8 @@
 The parallel sibling of ``pdem.core.steps.quiet_steps``: a step of
 ``pdem.engine.simulation.Simulation`` on several ranks crosses from Python into compiled code
 six times and makes two exchanges from Python (the reduction of the step's flags and the ghost
-refresh). ``quiet_steps_ranks`` makes both from compiled code (decomposition.compiled, numba_mpi)
-and runs the same kernels in the same order as the Python path, so that both give the same
+refresh). ``quiet_steps_ranks`` makes both from compiled code (decomposition.compiled, calling
+MPI through the addresses and handles of its ``call_table``) and runs the same kernels in the same order as the Python path, so that both give the same
 bits:
 
 1. kick-drift (pdem.core.integrate);
@@ -27,10 +27,9 @@ Ranks enter together: the number of steps a call may run is set by the driver's 
 insertion batches and gate removals, which depend on the step and time alone (the same on
 every rank; pdem.engine.stepping).
 
-Not cached (``@njit`` without ``cache=True``): it calls numba_mpi, whose ctypes function
-pointers Numba cannot cache (decomposition.compiled); each process of a parallel run compiles it
-at its first call. Importing this module imports numba_mpi and mpi4py: pdem.engine.stepping
-imports it only for a run on several ranks.
+Cached like every kernel: the MPI functions and handles arrive at run time in the ``mpi``
+array (decomposition.compiled.call_table), so the compiled code holds no address of this
+process. pdem.engine.stepping imports this module only for a run on several ranks.
 """
 from __future__ import annotations
 
@@ -47,20 +46,22 @@ from pdem.core.steps import FINISH_IN_PYTHON, KICK_IN_PYTHON, STEPS_DONE, step_f
 MPI_FAILED = 3
 
 
-@njit
+@njit(cache=True)
 def quiet_steps_ranks(n_max, dt, half_skin_sq, max_overlap_ratio, last_ratio, tunnel, n_owned,
                       pos, vel, force, mass, omega, torque, inertia, rotation, pos_at_build,
                       radius, mat, params, normal_id, tangential_id, rolling_id, pair_lo,
                       pair_hi, pair_hist, pair_force, pair_torque, pair_roll, pair_touch,
                       pair_scratch, wall_start, wall_index, wall_geom, wall_hist, wall_force,
                       adj_start, adj_pair, adj_mid, gravity, pair_shift, fixed_rows, meshes,
-                      sides, stage_sides, rows, send_buf, recv_buf, flags_in, flags_out):
+                      mpi, sides, stage_sides, rows, send_buf, recv_buf, flags_in, flags_out):
     """Up to ``n_max`` steps of one rank (the steps of the module docstring), collectively with
-    every other rank of MPI_COMM_WORLD, each making the same call with the same ``n_max``.
+    every other rank of the decomposition's communicator, each making the same call with the
+    same ``n_max``.
 
     Arguments as pdem.core.steps.quiet_steps's (the ghosts need not be images of owned rows
     here), and: ``tunnel`` 1.0 when a report of a particle through a wall is pending on this
-    rank (Monitor.pending_tunnel), else 0.0; ``sides``, ``stage_sides``, ``rows``: the
+    rank (Monitor.pending_tunnel), else 0.0; ``mpi``: the communicator's
+    decomposition.compiled.call_table; ``sides``, ``stage_sides``, ``rows``: the
     decomposition's ghost plan (BrickDecomposition.ghost_tables), ``send_buf``, ``recv_buf``
     its buffers (decomposition.compiled.refresh_buffers); ``flags_in``, ``flags_out`` (4,)
     float64: the flags sent and reduced (after FINISH_IN_PYTHON, ``flags_out`` holds the
@@ -81,14 +82,14 @@ def quiet_steps_ranks(n_max, dt, half_skin_sq, max_overlap_ratio, last_ratio, tu
         flags_in[1] = ratio
         flags_in[2] = 0.0 if math.isfinite(worst) else 1.0
         flags_in[3] = tunnel
-        err = allreduce_max(flags_in, flags_out)
+        err = allreduce_max(mpi, flags_in, flags_out)
         if err != 0:
             return steps, MPI_FAILED, float(err), contacts, wall_contacts, ratio, wratio
         if (not flags_out[0] <= half_skin_sq or flags_out[1] > max_overlap_ratio
                 or flags_out[2] > 0.0 or flags_out[3] > 0.0):
             return steps, FINISH_IN_PYTHON, worst, contacts, wall_contacts, ratio, wratio
-        err = refresh_ghost_rows(sides, stage_sides, rows, send_buf, recv_buf, n_owned, pos,
-                                 vel, omega)
+        err = refresh_ghost_rows(mpi, sides, stage_sides, rows, send_buf, recv_buf, n_owned,
+                                 pos, vel, omega)
         if err != 0:
             return steps, MPI_FAILED, float(err), contacts, wall_contacts, ratio, wratio
         contacts, wall_contacts, ratio, wratio = step_forces(

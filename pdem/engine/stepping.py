@@ -18,10 +18,10 @@ def fusable(sim) -> bool:
     quiet step needs Python: on one rank a periodic box's ghosts are its own images, copied
     from their owned rows in compiled code; on several the ghost refresh and the reduction of
     the step's flags run there too (decomposition.compiled, when ``compiled_kernels`` serves the
-    communicator: numba_mpi installed, MPI_COMM_WORLD); mesh walls have their kernel there, and
-    a gate's removal is an event, at which Python removes it. Walls that translate or turn are
-    moved in Python every step, and a skin wide enough to hide a step across a rectangle asks
-    for the crossing test every step: those scenes take the step-by-step path, as do parallel
+    communicator: an MPI library with C int handles, as MPICH); mesh walls have their kernel
+    there, and a gate's removal is an event, at which Python removes it. Walls that translate
+    or turn are moved in Python every step, and a skin wide enough to hide a step across a
+    rectangle asks for the crossing test every step: those scenes take the step-by-step path, as do parallel
     runs without the compiled exchanges."""
     return ((sim.comm.size == 1 or compiled_kernels(sim.comm) is not None)
             and not sim._cross_every_step
@@ -91,13 +91,16 @@ def _serial_steps(sim, n: int):
 
 def _rank_steps(sim, n: int):
     """pdem.core.rank_steps.quiet_steps_ranks on this rank's arrays, timed as ``steps`` (its
-    compilation, at the first call of a process, is done before and not timed)."""
+    loading from the disk cache, or compilation, at the first call of a process, is done before
+    and not timed)."""
     from pdem.core.rank_steps import MPI_FAILED, quiet_steps_ranks
     loc = sim.local
     if sim._ghost_tables is None:   # the ghost plan as flat arrays, until the next rebuild
+        kernels = compiled_kernels(sim.comm)
         sides, stage_sides, rows = sim.decomp.ghost_tables()
-        send_buf, recv_buf = compiled_kernels(sim.comm).refresh_buffers(sides, sim.rotation)
-        sim._ghost_tables = (sides, stage_sides, rows, send_buf, recv_buf)
+        send_buf, recv_buf = kernels.refresh_buffers(sides, sim.rotation)
+        sim._ghost_tables = (kernels.call_table(sim.comm), sides, stage_sides, rows, send_buf,
+                             recv_buf)
     args = (sim.dt, (0.5 * sim.skin) ** 2, sim.scene.stability.max_overlap_ratio,
             sim.last_overlap_ratio, 0.0 if sim.monitor.pending_tunnel is None else 1.0,
             sim.n_owned, loc["position"], loc["velocity"], sim.owned_only["force"], loc["mass"],

@@ -6,8 +6,10 @@ For each grid (``auto`` or ``PXxPYxPZ``), a scene is stepped STEPS steps by ``ad
 the owned rows of position, velocity (and angular velocity) get new random values, and the
 ghost rows are refreshed twice from them: by ``BrickDecomposition.refresh_ghosts`` and, from
 ghost rows overwritten with NaN, by ``refresh_ghost_rows`` over the plan's tables. Both must
-hold the same bits. Also: ``compiled_kernels`` serves the world communicator, not a duplicate
-of it. Rank 0 prints one line per grid: ``grid G ghosts N stages S self-sends K same``.
+hold the same bits. The first grid is checked once more on a communicator of the same processes
+with the ranks in reverse order (``Split``), which ``compiled_kernels`` serves too: kernels
+sending along world ranks would send to the wrong peers there. Rank 0 prints one line per
+check: ``grid G ghosts N stages S self-sends K same B spin P comm world|reversed``.
 """
 import sys
 
@@ -18,7 +20,7 @@ from pdem.engine.simulation import Simulation
 from pdem.scene import load_scene
 
 
-def check(scene_path, steps, grid, comm, kernels):
+def check(scene_path, steps, grid, comm, kernels, name):
     sets = [] if grid == "auto" else [f"decomposition.grid=[{grid.replace('x', ', ')}]"]
     sim = Simulation(load_scene(scene_path, sets), comm, fused_steps=False, check_impacts=False)
     for _ in range(steps):
@@ -34,7 +36,8 @@ def check(scene_path, steps, grid, comm, kernels):
         sim.local[f][n:] = np.nan
     sides, stage_sides, rows = sim.decomp.ghost_tables()
     send, recv = kernels.refresh_buffers(sides, sim.rotation)
-    err = kernels.refresh_ghost_rows(sides, stage_sides, rows, send, recv, n,
+    err = kernels.refresh_ghost_rows(kernels.call_table(comm), sides, stage_sides, rows, send,
+                                     recv, n,
                                      sim.local["position"], sim.local["velocity"], sim._omega)
     same = err == 0 and all(np.array_equal(python[f], sim.local[f][n:]) for f in fields)
     ghosts = comm.allreduce(sim.n_local - n, "sum")
@@ -44,7 +47,7 @@ def check(scene_path, steps, grid, comm, kernels):
     if comm.rank == 0:
         print(f"grid {'x'.join(map(str, sim.decomp.layout.grid))} ghosts {ghosts} stages "
               f"{len(stage_sides) - 1} self-sends {self_sends} same {all_same} spin "
-              f"{int(sim.rotation)}", flush=True)
+              f"{int(sim.rotation)} comm {name}", flush=True)
 
 
 def main():
@@ -52,9 +55,12 @@ def main():
     comm = world_comm()
     kernels = compiled_kernels(comm)
     assert kernels is not None, "the compiled exchanges do not serve the world communicator"
-    assert compiled_kernels(MpiComm(comm.comm.Dup())) is None, "a duplicate was served"
+    reversed_comm = MpiComm(comm.comm.Split(0, comm.size - 1 - comm.rank))
+    assert compiled_kernels(reversed_comm) is kernels, "a split communicator is not served"
     for grid in sys.argv[3:]:
-        check(scene_path, steps, grid, comm, kernels)
+        check(scene_path, steps, grid, comm, kernels, "world")
+    check(scene_path, steps, sys.argv[3], reversed_comm, kernels, "reversed")
+    reversed_comm.comm.Free()
 
 
 if __name__ == "__main__":
