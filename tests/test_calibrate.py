@@ -174,6 +174,8 @@ def test_remeasure_measures_the_recorded_members_again_without_running_them(cali
     rec = json.loads(path.read_text())
     rec["evaluations"][0]["members"][0]["measures"]["angle_of_repose"] = 99.0
     rec["evaluations"][0]["measures"]["angle_of_repose"]["mean"] = 99.0
+    rec["evaluations"][0]["measures"]["angle_of_repose"]["variance"] = 3000.0
+    rec["pooled_variance"]["angle_of_repose"]["variance"] = 1000.0
     path.write_text(json.dumps(rec))
     runs_before = sorted(p.stat().st_mtime for p in (work / "cal").rglob("diagnostics.csv"))
     n = len(good["evaluations"])
@@ -187,6 +189,9 @@ def test_remeasure_measures_the_recorded_members_again_without_running_them(cali
     assert [e["measures"] for e in again["evaluations"]] == \
         [e["measures"] for e in good["evaluations"]]
     assert again["remeasured"][-1]["changed"][0].startswith("evaluation 1 (")
+    # the scatter the report quotes is the members' again, not the record's stale one
+    assert again["pooled_variance"] == good["pooled_variance"]
+    assert "Measured again" in (work / "cal" / "report.md").read_text()
     assert sorted(p.stat().st_mtime for p in (work / "cal").rglob("diagnostics.csv")) == \
         runs_before
     alone = pdem("calibrate", "column-collapse", "--target", "angle_of_repose=20+-3", "--vary",

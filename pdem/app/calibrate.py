@@ -316,6 +316,8 @@ def calibrate(args, out, source, scene, doc, targets, params, reduction, dt, rec
     hi = np.array([p.hi for p in params])
     evals = record["evaluations"]
     gps, post, pooled = emulate(evals, targets, params)
+    if evals:   # a resumed or remeasured record: its scatter as the emulator now sees it
+        record["pooled_variance"] = pooled
     design = len(cal.initial_design(d))
     while True:
         # the stopping rule is tried once the initial design is complete: before, the

@@ -195,6 +195,10 @@ def report_text(record: dict, targets, params, command: str) -> str:
               + ", ".join(f"{k} sd {number(math.sqrt(v['variance']) if v['variance'] is not None and math.isfinite(v['variance']) else math.nan, '.3g')}"
                           f" ({v['dof']} degrees of freedom)" for k, v in pooled.items()) + ".",
               ""]
+    for r in record.get("remeasured", []):
+        lines += [f"Measured again ({r['time']}, pdem {r['pdem_version']}, `--remeasure`): "
+                  + ("; ".join(r["changed"]) if r["changed"] else "no evaluation changed")
+                  + ".", ""]
     lines += _uniqueness(record, targets, params)
     lines += _confirmation(record, targets)
     lines += ["## Evaluations", "", "| # | why | " + " | ".join(p.name for p in params) + " | "
