@@ -13,23 +13,13 @@ contact for the three wall kernels".
 """
 import hashlib
 import sys
-import time
 
 from decomposition import SelfComm
 from pdem.engine.simulation import Simulation
 from pdem.scene import load_scene
 from pdem.core.moving_walls import moving_wall_forces
 
-
-def best_us(f, repeats, inner=5):
-    """Minimum over ``repeats`` of the mean time of ``inner`` calls of f, in microseconds."""
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(inner):
-            f()
-        best = min(best, (time.perf_counter() - t0) / inner)
-    return best * 1e6
+from kernel_timings import best_us   # scripts/: the same timing as the other kernels'
 
 
 def main(argv):
@@ -59,7 +49,7 @@ def main(argv):
                             + repr(result).encode()).hexdigest()[:16]
     args = arrays()
     print(f"scene={scene} step={sim.step} N={sim.n_owned} entries={len(sim.wall_index)} "
-          f"kernel={kernel.__name__} us={best_us(lambda: kernel(*args), repeats):.2f} "
+          f"kernel={kernel.__name__} us={best_us(lambda: kernel(*args), repeats, 5):.2f} "
           f"sha256={digest}")
     return 0
 
